@@ -1,0 +1,1 @@
+"""Detector plugins shipped with taskmon, one sub-package per family."""

@@ -1,0 +1,5 @@
+import sys
+
+from taskmon.cli import main
+
+sys.exit(main())

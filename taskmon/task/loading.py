@@ -1,0 +1,177 @@
+"""Load a task YAML into a :class:`TaskModel`, with errors at ``file:line:col``.
+
+PyYAML's composed node tree keeps the position of every key and value. We
+walk it alongside the constructed data to map each field path to its
+position, validate with pydantic, then translate every pydantic error (and
+every cross-check problem) back to the line and column a user can jump to.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import ValidationError
+
+from taskmon.errors import Problem, TaskModelError
+from taskmon.task.checks import check_task
+from taskmon.task.model import TaskModel
+
+PathKey = tuple[Any, ...]
+Position = tuple[int, int]  # 1-based line, column
+
+
+def _positions(node: yaml.Node, path: PathKey, out: dict[PathKey, Position], keys: dict[PathKey, Position],
+               duplicates: list[tuple[PathKey, Position]]) -> None:
+    out[path] = (node.start_mark.line + 1, node.start_mark.column + 1)
+    if isinstance(node, yaml.MappingNode):
+        seen: set[Any] = set()
+        for key_node, value_node in node.value:
+            key = key_node.value
+            child = path + (key,)
+            if key in seen:
+                duplicates.append((child, (key_node.start_mark.line + 1, key_node.start_mark.column + 1)))
+            seen.add(key)
+            keys[child] = (key_node.start_mark.line + 1, key_node.start_mark.column + 1)
+            _positions(value_node, child, out, keys, duplicates)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _positions(item, path + (i,), out, keys, duplicates)
+
+
+def format_path(path: Sequence[Any]) -> str:
+    text = ""
+    for part in path:
+        if isinstance(part, int):
+            text += f"[{part}]"
+        else:
+            text += ("." if text else "") + str(part)
+    return text or "(top level)"
+
+
+class _Locator:
+    """Finds the best position in the file for a field path."""
+
+    def __init__(self, values: dict[PathKey, Position], keys: dict[PathKey, Position]) -> None:
+        self.values = values
+        self.keys = keys
+
+    def __call__(self, path: PathKey, prefer_key: bool = False) -> Position | None:
+        path = tuple(path)
+        while True:
+            if prefer_key and path in self.keys:
+                return self.keys[path]
+            if path in self.values:
+                return self.values[path]
+            if not path:
+                return None
+            path = path[:-1]
+            prefer_key = False
+
+
+def _pydantic_problems(err: ValidationError, file: str, locate: _Locator) -> list[Problem]:
+    problems = []
+    for item in err.errors(include_url=False):
+        # pydantic inserts union member names ("BoxROI") in the location; drop them.
+        loc = tuple(p for p in item["loc"] if not (isinstance(p, str) and p[:1].isupper()))
+        kind = item["type"]
+        message = item["msg"]
+        if kind == "extra_forbidden":
+            message = f"unknown key '{loc[-1]}' (not part of the task schema; check its spelling)"
+        elif kind == "missing":
+            message = f"required key '{loc[-1]}' is missing"
+        elif "input" in item and kind not in ("missing",):
+            shown = json.dumps(item["input"], default=str)
+            if len(shown) > 60:
+                shown = shown[:57] + "..."
+            message = f"{message} (got {shown})"
+        prefer_key = kind in ("extra_forbidden",)
+        at = locate(loc if kind != "missing" else loc[:-1], prefer_key=prefer_key)
+        problems.append(Problem(message=message, file=file, line=at[0] if at else None,
+                                column=at[1] if at else None, field=format_path(loc)))
+    # One problem per (field, message): unions repeat the same complaint per member.
+    unique: dict[tuple[str | None, str], Problem] = {}
+    for p in problems:
+        unique.setdefault((p.field, p.message), p)
+    return list(unique.values())
+
+
+def parse_task(text: str, file: str = "<string>") -> TaskModel:
+    """Parse and validate task YAML text; raise :class:`TaskModelError` listing every problem."""
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.load(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+        reason = getattr(exc, "problem", None) or str(exc)
+        problem = Problem(message=f"not valid YAML: {reason}", file=file,
+                          line=mark.line + 1 if mark else None, column=mark.column + 1 if mark else None)
+        raise TaskModelError("", [problem]) from None
+    except (ValueError, TypeError, RecursionError) as exc:  # e.g. unhashable keys in odd YAML
+        raise TaskModelError("", [Problem(message=f"not valid YAML: {exc}", file=file)]) from None
+    if node is None or data is None:
+        raise TaskModelError("", [Problem(message="the file is empty; expected a task mapping", file=file)])
+    if not isinstance(data, dict):
+        raise TaskModelError("", [Problem(message=f"expected a mapping of task fields at the top level, "
+                                          f"got {type(data).__name__}", file=file, line=1, column=1)])
+    values: dict[PathKey, Position] = {}
+    keys: dict[PathKey, Position] = {}
+    duplicates: list[tuple[PathKey, Position]] = []
+    _positions(node, (), values, keys, duplicates)
+    locate = _Locator(values, keys)
+    problems = [Problem(message=f"duplicate key '{path[-1]}' (YAML would silently keep the last one)",
+                        file=file, line=pos[0], column=pos[1], field=format_path(path))
+                for path, pos in duplicates]
+    try:
+        task = TaskModel.model_validate(data)
+    except ValidationError as err:
+        raise TaskModelError("", problems + _pydantic_problems(err, file, locate)) from None
+    for path, message in check_task(task):
+        at = locate(path)
+        problems.append(Problem(message=message, file=file, line=at[0] if at else None,
+                                column=at[1] if at else None, field=format_path(path)))
+    if problems:
+        raise TaskModelError("", problems)
+    return task
+
+
+def load_task(path: str | Path) -> TaskModel:
+    """Load a task YAML file (or a bundled task name such as ``bookshelf_place``)."""
+    resolved = resolve_task_path(path)
+    try:
+        text = resolved.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise TaskModelError("", [Problem(message=f"not UTF-8 text: {exc.reason}", file=str(path))]) from None
+    except OSError as exc:
+        raise TaskModelError("", [Problem(message=f"cannot read the file: {exc.strerror}", file=str(path))]) from None
+    task = parse_task(text, file=str(path))
+    task._source_path = resolved  # type: ignore[attr-defined]
+    return task
+
+
+def bundled_tasks_dir() -> Path:
+    """Folder of the task YAMLs shipped with taskmon (``tasks/`` in the repository)."""
+    import taskmon_tasks
+
+    return Path(taskmon_tasks.__file__).parent
+
+
+def resolve_task_path(path: str | Path) -> Path:
+    """A path as given, or a bundled task by name (``bookshelf_place`` -> tasks/bookshelf_place.yaml)."""
+    candidate = Path(path)
+    if candidate.exists() or candidate.suffix in (".yaml", ".yml") or "/" in str(path):
+        return candidate
+    bundled = bundled_tasks_dir() / f"{path}.yaml"
+    if bundled.exists():
+        return bundled
+    names = ", ".join(sorted(p.stem for p in bundled_tasks_dir().glob("*.yaml")))
+    raise TaskModelError("", [Problem(message=f"no such task file, and no bundled task of that name "
+                                      f"(bundled: {names})", file=str(path))])
+
+
+def task_path(task: TaskModel) -> Path | None:
+    """The file a task was loaded from, for resolving relative paths in it."""
+    return getattr(task, "_source_path", None)

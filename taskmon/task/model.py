@@ -1,0 +1,285 @@
+"""Pydantic models of a task YAML: what the robot does and what to expect.
+
+A task model is symbolic knowledge written by a roboticist: the actions the
+robot executes, how long each may take, where in the image to look, which
+motion and which sensor readings are expected while it runs, and which
+failure modes exist. Learned detectors score frames; this model frames and
+explains their scores.
+
+Every model forbids unknown keys: a misspelt key must be an error, never a
+silently ignored setting. Cross-field checks that need the whole task (ids
+unique, references resolve, the action graph reaches every action) live in
+:mod:`taskmon.task.checks` so that they can report every problem with its
+position in the file.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
+
+SCHEMA_VERSION = 1
+
+Modality = Literal["video", "joints", "wrench", "gripper", "tactile", "human_actions"]
+
+
+class Strict(BaseModel):
+    """Base for every task-model section: unknown keys are errors."""
+
+    model_config = ConfigDict(extra="forbid", frozen=False)
+
+
+class Intrinsics(Strict):
+    """Pinhole camera intrinsics in pixels."""
+
+    fx: float = Field(gt=0)
+    fy: float = Field(gt=0)
+    cx: float
+    cy: float
+
+    def matrix(self) -> list[list[float]]:
+        return [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
+
+
+class Camera(Strict):
+    """The camera the robot watches its task with."""
+
+    frame: str = Field(description="Name of the camera's optical frame in the URDF (z forward, x right, y down).")
+    width: int = Field(gt=0, description="Image width in pixels.")
+    height: int = Field(gt=0, description="Image height in pixels.")
+    intrinsics: Intrinsics
+    fps: float = Field(default=30.0, gt=0, description="Nominal frame rate of the video.")
+
+
+class Robot(Strict):
+    """The robot model used for kinematics and body projection."""
+
+    name: str
+    urdf: str = Field(
+        description="Path to a URDF (relative to the task file) or 'bundled:<id>' for a URDF shipped with "
+        "taskmon (bundled:mobile_manipulator), or 'example-robot-data:<name>' when that package is installed."
+    )
+    camera: Camera | None = None
+    base_frame: str | None = Field(default=None, description="Frame the camera pose is expressed in.")
+    end_effector_frame: str | None = None
+    gripper_thresholds: tuple[float, float] | None = Field(
+        default=None,
+        description="Gripper joint positions [closed_below, open_above] mapping the joint to the gripper state "
+        "+0.5 closed, 0 partially closed, -0.5 open (thesis section 5.2).",
+    )
+
+
+class BoxROI(Strict):
+    """A fixed region of interest in pixels: [x0, y0, x1, y1], x1 > x0, y1 > y0."""
+
+    name: str
+    box: tuple[int, int, int, int]
+
+
+class ObjectROI(Strict):
+    """A region of interest given by named objects (boxes in object_boxes.json).
+
+    The crop is the union of the objects' boxes across the action's frames,
+    along ``axis`` ("x": full height, union of horizontal extents, as in
+    thesis chapter 6; "y": full width; "xy": union in both).
+    """
+
+    name: str
+    objects: list[str] = Field(min_length=1)
+    axis: Literal["x", "y", "xy"] = "x"
+    margin: int = Field(default=0, ge=0, description="Pixels added on each side of the union.")
+
+
+ROI = Annotated[BoxROI | ObjectROI, Field(union_mode="left_to_right")]
+
+
+class SceneMotion(Strict):
+    """Whether motion of the scene is expected in a region during the action."""
+
+    roi: str = Field(description="Name of a region of interest of this action.")
+    expected: Literal["none", "some", "any"] = Field(
+        description="'none': the region should stay still (after camera compensation); 'some': motion must "
+        "appear (a person approaching); 'any': no expectation."
+    )
+
+
+class Motions(Strict):
+    """Motion expected in the image while the action runs (thesis chapter 4)."""
+
+    camera: Literal["static", "moving", "any"] = Field(
+        default="any", description="Camera motion from kinematics (the head or torso moves)."
+    )
+    body_visible: bool = Field(default=True, description="The robot's body is visible in the camera image.")
+    scene: list[SceneMotion] = Field(default_factory=list)
+
+
+Signal = Annotated[
+    str,
+    Field(
+        pattern=r"^(gripper|force|torque|wrench\.(fx|fy|fz|tx|ty|tz)|joint\.[A-Za-z0-9_\-]+|tactile\.(sum|max|\d+))$",
+        description="gripper | force (|f|) | torque (|t|) | wrench.fx..tz | joint.<name> | tactile.sum | "
+        "tactile.max | tactile.<index>",
+    ),
+]
+
+
+class Expectation(Strict):
+    """A symbolic expectation on a signal during one action.
+
+    ``when`` says when the bound must hold:
+    - ``always``: at every frame while the action runs (after ``after_s``);
+    - ``eventually``: at least once within ``within_s`` seconds of the action start;
+    - ``at_end``: at the last frame of the action.
+    """
+
+    name: str
+    signal: Signal
+    above: float | None = None
+    below: float | None = None
+    when: Literal["always", "eventually", "at_end"] = "always"
+    within_s: float | None = Field(default=None, gt=0)
+    after_s: float = Field(default=0.0, ge=0, description="Ignore this many seconds after the action starts.")
+    tare: bool = Field(
+        default=False,
+        description="Subtract the signal's value at the start of the trial (removes a force-torque bias).",
+    )
+    description: str | None = None
+
+    @model_validator(mode="after")
+    def _bounds(self) -> Expectation:
+        if self.above is None and self.below is None:
+            raise ValueError("an expectation needs 'above', 'below' or both")
+        if self.above is not None and self.below is not None and self.above >= self.below:
+            raise ValueError(f"'above' ({self.above}) must be smaller than 'below' ({self.below})")
+        if self.when == "eventually" and self.within_s is None:
+            raise ValueError("when: eventually needs 'within_s' (seconds from the action start)")
+        return self
+
+
+class Duration(Strict):
+    """Bounds on an action's duration in seconds."""
+
+    min: float = Field(default=0.0, ge=0)
+    max: float | None = Field(default=None, gt=0)
+
+
+class Action(Strict):
+    """One robot action (skill) of the task."""
+
+    id: int = Field(ge=0, description="Value of this action in robot_actions.npy / the recorded timeline.")
+    name: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$")
+    description: str | None = None
+    duration: Duration = Field(default_factory=Duration)
+    relevant: bool = Field(default=True, description="Frames of this action are sampled by video classifiers.")
+    rois: list[ROI] = Field(default_factory=list)
+    motions: Motions = Field(default_factory=Motions)
+    expectations: list[Expectation] = Field(default_factory=list)
+
+
+class ActionGraph(Strict):
+    """The expected order of actions, as a directed graph over action names.
+
+    Without ``edges`` the actions follow each other in the listed order.
+    Loops and alternatives are allowed; ``start`` names the first action(s).
+    """
+
+    start: list[str] = Field(default_factory=list)
+    edges: list[tuple[str, str]] = Field(default_factory=list)
+    end: list[str] = Field(default_factory=list, description="Actions after which the task may finish.")
+
+
+class FailureMode(Strict):
+    """A way the task can fail, as an operator should read it."""
+
+    name: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$")
+    class_id: int = Field(ge=1, description="Outcome id in labels (0 is nominal).")
+    actions: list[str] = Field(min_length=1, description="Names of the actions in which it can occur.")
+    description: str
+    recovery: str | None = Field(default=None, description="Hint shown to the operator.")
+    signatures: list[str] = Field(
+        default_factory=list,
+        description="Detector or expectation names whose alarm points to this failure mode.",
+    )
+
+
+class DetectorSpec(Strict):
+    """A detector to run on this task: its plugin name and its configuration."""
+
+    type: str = Field(description="Entry-point name in the taskmon.detectors group.")
+    name: str | None = Field(default=None, description="Instance name; defaults to the type.")
+    config: dict[str, Any] = Field(default_factory=dict)
+    weight: float = Field(default=1.0, ge=0)
+    kinematic: bool = Field(
+        default=False, description="For binary_threshold fusion: an alarm of this detector forces score 1."
+    )
+
+    @property
+    def instance_name(self) -> str:
+        return self.name or self.type
+
+
+class Fusion(Strict):
+    """How per-detector votes are fused per action."""
+
+    strategy: Literal["max", "mean", "k_of_n", "weighted", "binary_threshold"] = "max"
+    k: int = Field(default=1, ge=1, description="For k_of_n: alarms needed.")
+    min_duration_s: float = Field(
+        default=0.0, ge=0, description="An alarm must persist this long before the action is called failed."
+    )
+
+
+class HumanAction(Strict):
+    id: int = Field(ge=0)
+    name: str
+
+
+class TaskModel(Strict):
+    """A task: the robot, its actions, what to expect and how it can fail."""
+
+    schema_version: Literal[1] = Field(description="Version of the task YAML schema.")
+    task: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$")
+    description: str | None = None
+    source: str | None = Field(default=None, description="Where the task and its failure modes come from.")
+    robot: Robot
+    modalities: list[Modality] = Field(min_length=1)
+    actions: list[Action] = Field(min_length=1)
+    action_graph: ActionGraph = Field(default_factory=ActionGraph)
+    failure_modes: list[FailureMode] = Field(default_factory=list)
+    human_actions: list[HumanAction] = Field(default_factory=list)
+    detectors: list[DetectorSpec] = Field(default_factory=list)
+    fusion: Fusion = Field(default_factory=Fusion)
+    _source_path: Path | None = PrivateAttr(default=None)
+
+    # -- look-ups used everywhere -------------------------------------------------
+    def action_by_id(self, action_id: int) -> Action | None:
+        for action in self.actions:
+            if action.id == action_id:
+                return action
+        return None
+
+    def action_by_name(self, name: str) -> Action | None:
+        for action in self.actions:
+            if action.name == name:
+                return action
+        return None
+
+    def failure_mode_by_class(self, class_id: int) -> FailureMode | None:
+        for mode in self.failure_modes:
+            if mode.class_id == class_id:
+                return mode
+        return None
+
+    def failure_mode_by_name(self, name: str) -> FailureMode | None:
+        for mode in self.failure_modes:
+            if mode.name == name:
+                return mode
+        return None
+
+    def outcome_names(self) -> dict[int, str]:
+        """Outcome id -> name: 0 nominal plus every failure mode."""
+        names = {0: "nominal"}
+        names.update({m.class_id: m.name for m in self.failure_modes})
+        return names

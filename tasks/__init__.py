@@ -1,0 +1,1 @@
+"""Bundled task models (YAML). Found at run time with importlib.resources."""

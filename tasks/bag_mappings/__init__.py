@@ -1,0 +1,1 @@
+"""Bundled ROS bag topic mappings."""
