@@ -15,9 +15,8 @@ position in the file.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
-
 from pathlib import Path
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
@@ -251,6 +250,10 @@ class TaskModel(Strict):
     human_actions: list[HumanAction] = Field(default_factory=list)
     detectors: list[DetectorSpec] = Field(default_factory=list)
     fusion: Fusion = Field(default_factory=Fusion)
+    features: dict[str, dict[str, Any]] = Field(
+        default_factory=dict,
+        description="Configuration of shared per-frame features by name (e.g. flow: {method: dis}).",
+    )
     _source_path: Path | None = PrivateAttr(default=None)
 
     # -- look-ups used everywhere -------------------------------------------------

@@ -1,0 +1,372 @@
+"""The detector contract every plugin implements.
+
+The contract follows scikit-learn and PyOD: ``fit`` on trials (nominal
+only, unless the detector learns from labelled failures), ``score`` per
+frame, ``calibrate`` thresholds on nominal trials at a target false-positive
+rate, ``save``/``load`` as safetensors tensors plus a JSON config.
+
+Scores land on one scale so the fusion can vote and the report can compare:
+a detector returns a raw :class:`Score` (higher is more anomalous, in its own
+units); its :class:`Calibration` maps it affinely so that the median nominal
+score is 0 and the threshold is 1 (``normalised >= 1`` is an alarm).
+Thresholds may differ per action, because what is normal while carrying a
+book is not normal while idle.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from taskmon.errors import ModelFileError
+from taskmon.features.cache import FeatureCache
+from taskmon.monitor.observation import ActionState, Observation, observations_from_trial
+from taskmon.task.model import TaskModel
+from taskmon.tracking.timeline import TimelineTracker
+from taskmon.trial.trial import Trial
+
+FORMAT = "taskmon-detector"
+FORMAT_VERSION = 1
+CONFIG_FILE = "detector.json"
+TENSOR_FILE = "tensors.safetensors"
+
+
+@dataclass
+class FrameContext:
+    """Everything a detector may look at for one frame."""
+
+    observation: Observation
+    action: ActionState
+    features: FeatureCache
+    task: TaskModel
+    trial_start: float = 0.0
+
+    @property
+    def time(self) -> float:
+        return self.observation.time
+
+    @property
+    def index(self) -> int:
+        return self.observation.index
+
+    @property
+    def frame(self) -> np.ndarray | None:
+        return self.observation.frame
+
+
+@dataclass
+class Score:
+    """A detector's raw opinion on a frame (or an action, or a trial).
+
+    ``value`` is higher when more anomalous, NaN when the detector has no
+    opinion. ``evidence`` is one sentence an operator can read ("wrench.fz
+    = 1.2 N, expected above 3.0 N"); ``failure_mode`` names the task's
+    failure mode the detector believes in, if it can tell.
+    """
+
+    value: float
+    evidence: str | None = None
+    failure_mode: str | None = None
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Threshold:
+    """Affine map of raw scores to the common scale: 0 at the nominal median, 1 at the threshold."""
+
+    threshold: float
+    scale: float = 1.0
+
+    def normalise(self, value: float) -> float:
+        if not math.isfinite(value):
+            return float("nan")
+        return 1.0 + (value - self.threshold) / self.scale
+
+    @classmethod
+    def from_nominal(cls, values: np.ndarray, target_fpr: float) -> Threshold:
+        """Threshold at the (1 - target_fpr) quantile of nominal scores (the maximum when 0)."""
+        values = np.asarray(values, dtype=np.float64)
+        values = values[np.isfinite(values)]
+        if len(values) == 0:
+            return cls(threshold=1.0, scale=1.0)
+        q = 1.0 - float(target_fpr)
+        threshold = float(np.max(values)) if q >= 1.0 else float(np.quantile(values, q, method="higher"))
+        median = float(np.median(values))
+        spread = threshold - median
+        if not spread > 0:
+            spread = max(abs(threshold) * 0.1, float(np.std(values)), 1e-6)
+            threshold = threshold + 1e-9  # a constant nominal score must not alarm on itself
+        return cls(threshold=threshold, scale=spread)
+
+
+@dataclass
+class Calibration:
+    """Thresholds of one detector: a default and optionally one per action id."""
+
+    default: Threshold
+    per_action: dict[int, Threshold] = field(default_factory=dict)
+    target_fpr: float = 0.01
+
+    def for_action(self, action_id: int | None) -> Threshold:
+        if action_id is not None and action_id in self.per_action:
+            return self.per_action[action_id]
+        return self.default
+
+    def to_json(self) -> dict[str, Any]:
+        return {"default": asdict(self.default), "target_fpr": self.target_fpr,
+                "per_action": {str(k): asdict(v) for k, v in self.per_action.items()}}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Calibration:
+        return cls(default=Threshold(**data["default"]), target_fpr=float(data.get("target_fpr", 0.01)),
+                   per_action={int(k): Threshold(**v) for k, v in data.get("per_action", {}).items()})
+
+
+@dataclass
+class DetectorScore:
+    """A calibrated score as the monitor, the fusion and the report see it."""
+
+    detector: str
+    value: float
+    normalised: float
+    threshold: float
+    alarm: bool
+    evidence: str | None = None
+    failure_mode: str | None = None
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+ProgressCallback = Callable[[int, int], None]
+
+
+class Detector(ABC):
+    """Base class of every detector plugin.
+
+    Subclasses set the class attributes, implement :meth:`score_frame`, and
+    usually :meth:`fit`. Learned state that is an array goes through
+    :meth:`state_tensors` / :meth:`load_state_tensors` (saved as
+    safetensors); small JSON-able state through :meth:`extra_state` /
+    :meth:`load_extra_state`. Never pickle.
+    """
+
+    #: Entry-point name of the plugin (the ``type`` in the task YAML).
+    name: ClassVar[str] = "detector"
+    version: ClassVar[str] = "1"
+    #: Modalities the detector reads (task YAML vocabulary).
+    modalities: ClassVar[tuple[str, ...]] = ()
+    #: Shared features it reads from the feature cache.
+    features: ClassVar[tuple[str, ...]] = ()
+    #: Trains on labelled failures too, not only nominal trials.
+    learns_from_failures: ClassVar[bool] = False
+    #: An alarm forces the fused score to 1 under binary_threshold fusion (kinematic residuals).
+    kinematic: ClassVar[bool] = False
+    #: Thresholds are calibrated per action (otherwise one for the whole task).
+    per_action_thresholds: ClassVar[bool] = True
+
+    def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
+                 instance_name: str | None = None) -> None:
+        self.task = task
+        self.config: dict[str, Any] = {**self.default_config(), **dict(config or {})}
+        self.instance_name = instance_name or self.name
+        self.calibration: Calibration | None = None
+        self.fitted = False
+
+    # -- configuration ------------------------------------------------------------
+    @classmethod
+    def default_config(cls) -> dict[str, Any]:
+        """Defaults merged under the task YAML's ``config`` for this detector."""
+        return {}
+
+    # -- learning -------------------------------------------------------------------
+    def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:
+        """Learn from trials (nominal only unless ``learns_from_failures``)."""
+        self.fitted = True
+
+    def reset(self) -> None:
+        """A new trial starts: forget per-trial state."""
+
+    # -- scoring --------------------------------------------------------------------
+    @abstractmethod
+    def score_frame(self, context: FrameContext) -> Score | float | None:
+        """Raw score of the current frame (higher is more anomalous); None for no opinion."""
+
+    def action_ended(self, action: ActionState, context: FrameContext) -> Score | None:
+        """Called when an action ends (clip classifiers give their verdict here)."""
+        return None
+
+    def trial_ended(self, context: FrameContext | None) -> Score | None:
+        """Called when the trial ends."""
+        return None
+
+    def calibrated(self, raw: Score | float | None, action_id: int | None) -> DetectorScore | None:
+        """Put a raw score on the common scale with this detector's calibration."""
+        if raw is None:
+            return None
+        score = raw if isinstance(raw, Score) else Score(value=float(raw))
+        threshold = (self.calibration or Calibration(Threshold(1.0, 1.0))).for_action(
+            action_id if self.per_action_thresholds else None)
+        normalised = threshold.normalise(score.value)
+        return DetectorScore(detector=self.instance_name, value=float(score.value), normalised=normalised,
+                             threshold=threshold.threshold, alarm=bool(normalised >= 1.0),
+                             evidence=score.evidence, failure_mode=score.failure_mode, details=score.details)
+
+    def score(self, context: FrameContext) -> DetectorScore | None:
+        return self.calibrated(self.score_frame(context), context.action.id)
+
+    # -- calibration ------------------------------------------------------------------
+    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = 0.01) -> Calibration:
+        """Thresholds at the (1 - target_fpr) quantile of nominal frame scores, per action."""
+        values: list[float] = []
+        by_action: dict[int, list[float]] = {}
+        for trial in nominal_trials:
+            for action_id, raw in replay(self, trial):
+                if raw is None:
+                    continue
+                value = raw.value if isinstance(raw, Score) else float(raw)
+                values.append(value)
+                if action_id is not None:
+                    by_action.setdefault(action_id, []).append(value)
+        calibration = Calibration(default=Threshold.from_nominal(np.array(values), target_fpr),
+                                  target_fpr=target_fpr)
+        if self.per_action_thresholds:
+            calibration.per_action = {a: Threshold.from_nominal(np.array(v), target_fpr)
+                                      for a, v in by_action.items() if len(v) >= 5}
+        self.calibration = calibration
+        return calibration
+
+    # -- persistence --------------------------------------------------------------------
+    def state_tensors(self) -> dict[str, np.ndarray]:
+        """Learned arrays to save (numpy arrays or torch tensors)."""
+        return {}
+
+    def load_state_tensors(self, tensors: Mapping[str, np.ndarray]) -> None:
+        """Restore learned arrays saved by :meth:`state_tensors`."""
+
+    def extra_state(self) -> dict[str, Any]:
+        """Small JSON-able learned state."""
+        return {}
+
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`extra_state` returned."""
+
+    def save(self, folder: str | Path) -> Path:
+        """Write ``folder/detector.json`` and ``folder/tensors.safetensors``."""
+        from safetensors.numpy import save_file
+
+        out = Path(folder)
+        out.mkdir(parents=True, exist_ok=True)
+        tensors = {k: _as_numpy(v) for k, v in self.state_tensors().items()}
+        save_file(tensors, str(out / TENSOR_FILE), metadata={"format": FORMAT, "type": self.name})
+        meta = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "type": self.name,
+            "version": self.version,
+            "instance_name": self.instance_name,
+            "task": self.task.task,
+            "config": self.config,
+            "fitted": self.fitted,
+            "calibration": self.calibration.to_json() if self.calibration else None,
+            "state": self.extra_state(),
+        }
+        (out / CONFIG_FILE).write_text(json.dumps(meta, indent=1, default=_json_default))
+        return out
+
+    @classmethod
+    def load(cls, folder: str | Path, task: TaskModel) -> Detector:
+        """Load a detector saved by :meth:`save`; refuse files taskmon did not write."""
+        folder = Path(folder)
+        meta = read_detector_meta(folder)
+        if meta["type"] != cls.name:
+            raise ModelFileError(f"{folder / CONFIG_FILE}: holds a {meta['type']!r} detector, not {cls.name!r}")
+        if str(meta.get("version")) != str(cls.version):
+            raise ModelFileError(f"{folder / CONFIG_FILE}: written by {cls.name} version {meta.get('version')}, "
+                                 f"this is version {cls.version}; refit the detector")
+        detector = cls(task, meta.get("config") or {}, instance_name=meta.get("instance_name"))
+        detector.fitted = bool(meta.get("fitted", True))
+        if meta.get("calibration"):
+            try:
+                detector.calibration = Calibration.from_json(meta["calibration"])
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ModelFileError(f"{folder / CONFIG_FILE}: malformed calibration ({exc})") from None
+        detector.load_state_tensors(read_tensors(folder))
+        detector.load_extra_state(meta.get("state") or {})
+        return detector
+
+
+def read_detector_meta(folder: Path) -> dict[str, Any]:
+    path = folder / CONFIG_FILE
+    if not path.exists():
+        raise ModelFileError(f"{path}: no saved detector here (missing {CONFIG_FILE})")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelFileError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ModelFileError(f"{path}: not a taskmon detector file (refusing to load foreign files)")
+    if meta.get("format_version") != FORMAT_VERSION or "type" not in meta:
+        raise ModelFileError(f"{path}: unsupported detector file version {meta.get('format_version')!r}")
+    return meta
+
+
+def read_tensors(folder: Path) -> dict[str, np.ndarray]:
+    from safetensors import SafetensorError
+    from safetensors.numpy import load_file
+
+    path = folder / TENSOR_FILE
+    if not path.exists():
+        raise ModelFileError(f"{path}: missing tensor file")
+    try:
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="numpy") as f:
+            if (f.metadata() or {}).get("format") != FORMAT:
+                raise ModelFileError(f"{path}: not written by taskmon (refusing to load foreign tensors)")
+        return load_file(str(path))
+    except SafetensorError as exc:
+        raise ModelFileError(f"{path}: corrupt safetensors file ({exc})") from None
+
+
+def _as_numpy(value: Any) -> np.ndarray:
+    if hasattr(value, "detach"):
+        value = value.detach().cpu().numpy()
+    return np.ascontiguousarray(np.asarray(value))
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot store {type(value).__name__} in a detector's JSON config")
+
+
+def replay(detector: Detector, trial: Trial, cache: FeatureCache | None = None,
+           with_frames: bool | None = None) -> Iterable[tuple[int | None, Score | float | None]]:
+    """Feed a recorded trial through one detector; yield (action id, raw score) per frame.
+
+    Used by calibration and by detectors that need their own scores on
+    training trials. The monitor does the same for many detectors at once.
+    """
+    needs_frames = with_frames if with_frames is not None else ("video" in detector.modalities
+                                                                or bool(detector.features))
+    cache = cache or FeatureCache(detector.task, detector.features)
+    cache.reset()
+    tracker = TimelineTracker(detector.task)
+    detector.reset()
+    start = float(trial.frame_times[0]) if trial.n_frames else 0.0
+    for observation in observations_from_trial(trial, with_frames=needs_frames):
+        cache.begin_frame(observation)
+        action = tracker.update(observation)
+        context = FrameContext(observation, action, cache, detector.task, start)
+        yield action.id, detector.score_frame(context)
+        cache.end_frame()

@@ -1,0 +1,135 @@
+"""Per-frame features computed at most once and shared by every detector.
+
+Optical flow, image registration, the projected robot body and similar
+quantities are expensive; several detectors need the same ones. A
+:class:`Feature` computes one such quantity from the current observation
+(and its own history); the :class:`FeatureCache` computes each requested
+feature at most once per frame, lazily, and keeps stateful features fed
+every frame so their history stays right even when no detector asked.
+
+Features are plugins like detectors: classes registered in the
+``taskmon.features`` entry-point group (or passed in directly), configured
+from the task YAML's ``features:`` section.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Iterable, Mapping
+from importlib.metadata import entry_points
+from typing import Any, ClassVar
+
+from taskmon.errors import PluginError
+from taskmon.monitor.observation import Observation
+from taskmon.task.model import TaskModel
+
+FEATURE_GROUP = "taskmon.features"
+
+
+class Feature(ABC):
+    """One shared per-frame quantity.
+
+    ``requires`` names other features this one reads through the cache
+    (registration needs flow, for instance). ``stateful`` features keep
+    history between frames (flow needs the previous frame) and are fed
+    every frame.
+    """
+
+    name: ClassVar[str]
+    requires: ClassVar[tuple[str, ...]] = ()
+    stateful: ClassVar[bool] = False
+
+    def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None) -> None:
+        self.task = task
+        self.config = dict(config or {})
+
+    def reset(self) -> None:
+        """Forget history: a new trial starts."""
+
+    @abstractmethod
+    def compute(self, observation: Observation, cache: FeatureCache) -> Any:
+        """The feature's value for this observation."""
+
+
+def feature_classes() -> dict[str, type[Feature]]:
+    """Feature classes installed through entry points (broken ones are skipped)."""
+    found: dict[str, type[Feature]] = {}
+    for ep in entry_points(group=FEATURE_GROUP):
+        try:
+            found[ep.name] = ep.load()
+        except Exception:  # noqa: BLE001 - a broken plugin must not break the others
+            continue
+    return found
+
+
+class FeatureCache:
+    """Computes each needed feature at most once per frame."""
+
+    def __init__(self, task: TaskModel, needed: Iterable[str] = (),
+                 classes: Mapping[str, type[Feature]] | None = None) -> None:
+        self.task = task
+        self._classes = dict(classes) if classes is not None else None
+        self._features: dict[str, Feature] = {}
+        self._values: dict[str, Any] = {}
+        self._observation: Observation | None = None
+        self.compute_counts: dict[str, int] = {}
+        self.compute_seconds: dict[str, float] = {}
+        for name in needed:
+            self._instance(name)
+
+    def _instance(self, name: str) -> Feature:
+        if name in self._features:
+            return self._features[name]
+        if self._classes is None:
+            self._classes = feature_classes()
+        cls = self._classes.get(name)
+        if cls is None:
+            known = ", ".join(sorted(self._classes)) or "none installed"
+            raise PluginError(f"unknown feature {name!r} (installed features: {known})")
+        feature = cls(self.task, self.task.features.get(name, {}))
+        self._features[name] = feature
+        for dependency in cls.requires:
+            self._instance(dependency)
+        return feature
+
+    @property
+    def names(self) -> list[str]:
+        return list(self._features)
+
+    def reset(self) -> None:
+        for feature in self._features.values():
+            feature.reset()
+        self._values.clear()
+        self._observation = None
+
+    def begin_frame(self, observation: Observation) -> None:
+        self._values.clear()
+        self._observation = observation
+
+    def get(self, name: str) -> Any:
+        """The feature's value for the current frame, computed on first use."""
+        if name in self._values:
+            return self._values[name]
+        if self._observation is None:
+            raise RuntimeError("FeatureCache.get called outside a frame (call begin_frame first)")
+        feature = self._instance(name)
+        start = time.perf_counter()
+        value = feature.compute(self._observation, self)
+        self.compute_seconds[name] = self.compute_seconds.get(name, 0.0) + time.perf_counter() - start
+        self.compute_counts[name] = self.compute_counts.get(name, 0) + 1
+        self._values[name] = value
+        return value
+
+    def has(self, name: str) -> bool:
+        return name in self._values
+
+    def end_frame(self) -> None:
+        """Feed stateful features that nobody asked for this frame, so their history stays right."""
+        for name, feature in list(self._features.items()):
+            if feature.stateful and name not in self._values:
+                try:
+                    self.get(name)
+                except Exception:  # noqa: BLE001 - failures surface when a detector asks
+                    self._values[name] = None
+        self._observation = None

@@ -1,0 +1,1 @@
+"""Where the robot is in its task: recorded timelines, behaviour trees, predictors."""
