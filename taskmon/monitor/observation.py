@@ -92,7 +92,7 @@ def observations_from_trial(trial: Trial, with_frames: bool = True, start: int =
     reading_times = {name: _stream_times(trial, name) for name in trial.streams}
     stop = trial.n_frames if stop is None else min(stop, trial.n_frames)
     for i in range(start, stop):
-        def row(name: str) -> np.ndarray | None:
+        def row(name: str, i: int = i) -> np.ndarray | None:
             values = per_frame.get(name)
             return None if values is None else values[i]
 
