@@ -1,0 +1,1 @@
+"""Failure reports: the versioned JSON model and its renderings."""

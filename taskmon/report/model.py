@@ -1,0 +1,143 @@
+"""The failure report of one trial: what failed, in which action, when, and the evidence.
+
+A versioned pydantic model so the JSON (``report.json``) has a schema that
+other tools can check against (``taskmon schema --of report``). It is
+written for an operator first: each action carries a verdict in the task's
+vocabulary (``nominal`` or a failure mode's name), the onset time, a
+confidence, the words of the violated expectations and the task's recovery
+hint; score timelines and key frames back it up.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+REPORT_SCHEMA_VERSION = 1
+
+Level = Literal["ok", "warn", "error", "stale"]
+
+
+class ReportModel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class DetectorEvidence(ReportModel):
+    """What one detector saw during one action."""
+
+    detector: str
+    type: str
+    fired: bool = Field(description="The detector's calibrated score crossed its threshold in this action.")
+    max_score: float | None = Field(description="Maximum normalised score (1 = threshold).")
+    mean_score: float | None = None
+    first_alarm: float | None = Field(default=None, description="Time (s) of the first alarm in this action.")
+    threshold: float | None = Field(default=None, description="Raw-score threshold used in this action.")
+    failure_mode: str | None = Field(default=None, description="Failure mode this detector pointed to, if any.")
+    evidence: list[str] = Field(default_factory=list, description="Sentences for the operator.")
+    degraded: bool = False
+
+
+class PredictedAction(ReportModel):
+    """Present when the action boundaries came from a predictor, not the robot."""
+
+    confidence: float
+    model: str | None = None
+
+
+class ActionReport(ReportModel):
+    """The verdict on one executed action (one run of the action in the trial)."""
+
+    id: int | None
+    name: str
+    start: float
+    end: float
+    start_frame: int
+    end_frame: int
+    verdict: str = Field(description="'nominal' or the name of one of the task's failure modes.")
+    level: Level = "ok"
+    onset: float | None = Field(default=None, description="Time (s) the failure was first detected.")
+    onset_frame: int | None = None
+    confidence: float = Field(ge=0, le=1)
+    explanation: str = ""
+    recovery: str | None = None
+    contributing: list[str] = Field(default_factory=list, description="Detectors whose alarms made the verdict.")
+    detectors: list[DetectorEvidence] = Field(default_factory=list)
+    predicted: PredictedAction | None = None
+    key_frames: list[int] = Field(default_factory=list)
+
+
+class ScoreTimeline(ReportModel):
+    """Per-frame normalised scores (1 = threshold), for plots."""
+
+    times: list[float]
+    fused: list[float | None]
+    detectors: dict[str, list[float | None]] = Field(default_factory=dict)
+    levels: list[Level] = Field(default_factory=list)
+
+
+class Segment(ReportModel):
+    label: str
+    start: float
+    end: float
+    start_frame: int
+    end_frame: int
+    confidence: float | None = None
+
+
+class MonitorHealth(ReportModel):
+    """How well the monitor itself ran."""
+
+    frames: int
+    stale_frames: int = 0
+    degraded: dict[str, str] = Field(default_factory=dict, description="Detector -> why it was isolated.")
+    nan_readings: dict[str, int] = Field(default_factory=dict, description="Stream -> frames with NaN readings.")
+    warnings: list[str] = Field(default_factory=list)
+
+
+class Timings(ReportModel):
+    """Mean milliseconds per frame, per detector and per shared feature."""
+
+    detectors_ms: dict[str, float] = Field(default_factory=dict)
+    features_ms: dict[str, float] = Field(default_factory=dict)
+    frame_ms: float | None = None
+
+
+class GroundTruth(ReportModel):
+    """Labels recorded with the trial, shown beside the verdicts when known."""
+
+    outcome: int | None = None
+    outcome_name: str | None = None
+    anomalies: list[tuple[int, int]] = Field(default_factory=list)
+
+
+class Artifact(ReportModel):
+    """A file written next to the report: key frames, classifier crops, the annotated video."""
+
+    kind: str
+    path: str
+    caption: str = ""
+    action: str | None = None
+
+
+class Report(ReportModel):
+    """Failure report of one trial."""
+
+    schema_version: Literal[1] = REPORT_SCHEMA_VERSION
+    taskmon_version: str
+    task: str
+    trial: str
+    verdict: str = Field(description="'nominal' or the failure mode of the first failed action.")
+    failed_action: str | None = None
+    onset: float | None = None
+    confidence: float = Field(ge=0, le=1)
+    summary: str = ""
+    actions: list[ActionReport]
+    trial_evidence: list[DetectorEvidence] = Field(default_factory=list,
+                                                   description="Verdicts given for the whole trial.")
+    scores: ScoreTimeline | None = None
+    human_actions: list[Segment] = Field(default_factory=list)
+    health: MonitorHealth
+    timings: Timings = Field(default_factory=Timings)
+    ground_truth: GroundTruth | None = None
+    artifacts: list[Artifact] = Field(default_factory=list)
