@@ -241,6 +241,17 @@ class Detector(ABC):
         self.calibration = calibration
         return calibration
 
+    # -- evaluation -----------------------------------------------------------------------
+    def evaluate(self, trials: Sequence[Trial]) -> dict[str, Any]:
+        """Detector-specific metrics on labelled trials, added to ``taskmon eval``'s metrics.json.
+
+        Frame-level AUC, trial-level F1 and detection delay are computed by
+        ``taskmon eval`` for every detector from its scores; override this
+        for what only the detector knows how to measure (per-class F1 of a
+        classifier, segmental F1 of a segmentation net).
+        """
+        return {}
+
     # -- persistence --------------------------------------------------------------------
     def state_tensors(self) -> dict[str, np.ndarray]:
         """Learned arrays to save (numpy arrays or torch tensors)."""
