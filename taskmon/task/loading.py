@@ -9,14 +9,14 @@ every cross-check problem) back to the line and column a user can jump to.
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
-from taskmon.errors import Problem, TaskModelError
+from taskmon.errors import Problem, TaskModelError, TaskmonError
 from taskmon.task.checks import check_task
 from taskmon.task.model import TaskModel
 
@@ -72,7 +72,7 @@ class _Locator:
             prefer_key = False
 
 
-def _pydantic_problems(err: ValidationError, file: str, locate: _Locator) -> list[Problem]:
+def _pydantic_problems(err: ValidationError, file: str, locate: _Locator, schema_name: str = "task") -> list[Problem]:
     problems = []
     for item in err.errors(include_url=False):
         # pydantic inserts union member names ("BoxROI") in the location; drop them.
@@ -80,7 +80,7 @@ def _pydantic_problems(err: ValidationError, file: str, locate: _Locator) -> lis
         kind = item["type"]
         message = item["msg"]
         if kind == "extra_forbidden":
-            message = f"unknown key '{loc[-1]}' (not part of the task schema; check its spelling)"
+            message = f"unknown key '{loc[-1]}' (not part of the {schema_name} schema; check its spelling)"
         elif kind == "missing":
             message = f"required key '{loc[-1]}' is missing"
         elif "input" in item and kind not in ("missing",):
@@ -99,8 +99,19 @@ def _pydantic_problems(err: ValidationError, file: str, locate: _Locator) -> lis
     return list(unique.values())
 
 
-def parse_task(text: str, file: str = "<string>") -> TaskModel:
-    """Parse and validate task YAML text; raise :class:`TaskModelError` listing every problem."""
+ModelT = TypeVar("ModelT", bound=BaseModel)
+Checks = Callable[[Any], list[tuple[tuple[Any, ...], str]]]
+
+
+def parse_positioned(text: str, file: str, model: type[ModelT], error_type: type[TaskmonError],
+                     schema_name: str, checks: Checks | None = None) -> tuple[ModelT, _Locator]:
+    """Parse YAML text into ``model``; every problem is raised as ``error_type`` at ``file:line:col``.
+
+    Shared by task YAMLs and ROS bag mappings so both report errors the same way. ``checks``
+    returns (field path, message) for cross-field problems of a validated model. The returned
+    locator maps a field path to its position, for errors found later (a topic the bag lacks).
+    """
+    what = "a task" if schema_name == "task" else f"a {schema_name}"
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.load(text, Loader=yaml.SafeLoader)
@@ -109,14 +120,14 @@ def parse_task(text: str, file: str = "<string>") -> TaskModel:
         reason = getattr(exc, "problem", None) or str(exc)
         problem = Problem(message=f"not valid YAML: {reason}", file=file,
                           line=mark.line + 1 if mark else None, column=mark.column + 1 if mark else None)
-        raise TaskModelError("", [problem]) from None
+        raise error_type("", [problem]) from None
     except (ValueError, TypeError, RecursionError) as exc:  # e.g. unhashable keys in odd YAML
-        raise TaskModelError("", [Problem(message=f"not valid YAML: {exc}", file=file)]) from None
+        raise error_type("", [Problem(message=f"not valid YAML: {exc}", file=file)]) from None
     if node is None or data is None:
-        raise TaskModelError("", [Problem(message="the file is empty; expected a task mapping", file=file)])
+        raise error_type("", [Problem(message=f"the file is empty; expected {what} mapping", file=file)])
     if not isinstance(data, dict):
-        raise TaskModelError("", [Problem(message=f"expected a mapping of task fields at the top level, "
-                                          f"got {type(data).__name__}", file=file, line=1, column=1)])
+        raise error_type("", [Problem(message=f"expected a mapping of {schema_name} fields at the top level, "
+                                      f"got {type(data).__name__}", file=file, line=1, column=1)])
     values: dict[PathKey, Position] = {}
     keys: dict[PathKey, Position] = {}
     duplicates: list[tuple[PathKey, Position]] = []
@@ -126,15 +137,21 @@ def parse_task(text: str, file: str = "<string>") -> TaskModel:
                         file=file, line=pos[0], column=pos[1], field=format_path(path))
                 for path, pos in duplicates]
     try:
-        task = TaskModel.model_validate(data)
+        parsed = model.model_validate(data)
     except ValidationError as err:
-        raise TaskModelError("", problems + _pydantic_problems(err, file, locate)) from None
-    for path, message in check_task(task):
+        raise error_type("", problems + _pydantic_problems(err, file, locate, schema_name)) from None
+    for path, message in (checks(parsed) if checks else []):
         at = locate(path)
         problems.append(Problem(message=message, file=file, line=at[0] if at else None,
                                 column=at[1] if at else None, field=format_path(path)))
     if problems:
-        raise TaskModelError("", problems)
+        raise error_type("", problems)
+    return parsed, locate
+
+
+def parse_task(text: str, file: str = "<string>") -> TaskModel:
+    """Parse and validate task YAML text; raise :class:`TaskModelError` listing every problem."""
+    task, _ = parse_positioned(text, file, TaskModel, TaskModelError, "task", check_task)
     return task
 
 
