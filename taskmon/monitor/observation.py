@@ -39,6 +39,8 @@ class Observation:
     action_id: int | None = None
     object_boxes: dict[str, np.ndarray] = field(default_factory=dict)
     sensor_times: dict[str, float] = field(default_factory=dict)
+    #: Names of the entries of ``joint_positions`` (the trial's joint names), for ``joint.<name>`` signals.
+    joint_names: tuple[str, ...] = ()
 
     def value_of(self, stream: str) -> np.ndarray | float | None:
         return {
@@ -114,4 +116,5 @@ def observations_from_trial(trial: Trial, with_frames: bool = True, start: int =
             action_id=None if trial.actions is None else int(trial.actions[i]),
             object_boxes={k: v[i] for k, v in trial.object_boxes.items()},
             sensor_times=sensor_times,
+            joint_names=tuple(trial.joint_names),
         )

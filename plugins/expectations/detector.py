@@ -1,0 +1,98 @@
+"""The ``expectations`` detector: the task YAML's symbolic expectations as a detector plugin.
+
+It needs no training: everything it checks is written in the task model
+(duration bounds, bounds on signals, temporal conditions, the action
+graph). Its raw score is 0 while every expectation holds and ``1 + the
+violation's relative margin`` (at most 5) when one does not, so its fixed
+calibration (threshold 1, scale 1) makes any violation an alarm and keeps
+the common scale's meaning: 0 nominal, >= 1 alarm.
+
+``Score.details["violations"]`` lists the names of the violated
+expectations (the YAML ``name``, or ``duration_too_long``,
+``duration_too_short``, ``action_order``) so the fusion can match a failure
+mode's ``signatures``; ``Score.details["items"]`` holds each violation with
+its time, value, bound and margin. End-of-action checks (too short,
+``at_end``, ``eventually`` on an action that ended before its deadline)
+come from :meth:`action_ended` and :meth:`trial_ended`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
+
+from taskmon.detectors.contract import Calibration, Detector, FrameContext, ProgressCallback, Score, Threshold
+from taskmon.monitor.observation import ActionState
+from taskmon.task.model import TaskModel
+from taskmon.trial.trial import Trial
+
+from .rules import ExpectationChecker, Violation
+
+
+def violations_score(violations: list[Violation]) -> Score:
+    """One Score for a set of violations: the worst severity, every sentence, every name."""
+    if not violations:
+        return Score(value=0.0, details={"violations": [], "items": []})
+    names = list(dict.fromkeys(v.name for v in violations))
+    return Score(value=max(v.severity for v in violations),
+                 evidence="; ".join(v.sentence for v in violations),
+                 failure_mode=None,
+                 details={"violations": names, "items": [v.to_json() for v in violations]})
+
+
+class ExpectationDetector(Detector):
+    """Checks the task's expectations, durations and action order at every frame."""
+
+    name: ClassVar[str] = "expectations"
+    version: ClassVar[str] = "1"
+    modalities: ClassVar[tuple[str, ...]] = ("joints", "wrench", "gripper", "tactile")
+    features: ClassVar[tuple[str, ...]] = ()
+    per_action_thresholds: ClassVar[bool] = False
+
+    def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
+                 instance_name: str | None = None) -> None:
+        super().__init__(task, config, instance_name)
+        self.checker = ExpectationChecker(task, joint_names=tuple(self.config["joint_names"]),
+                                          check_order=bool(self.config["check_order"]),
+                                          check_durations=bool(self.config["check_durations"]))
+        # What this instance reads depends on the task's expectations (an instance attribute shadows the
+        # class default, which lists everything the plugin can read).
+        self.modalities = self.checker.modalities  # type: ignore[misc]
+        self.calibration = self.fixed_calibration()
+        self.fitted = True
+
+    @classmethod
+    def default_config(cls) -> dict[str, Any]:
+        return {"check_order": True, "check_durations": True,
+                "joint_names": []}  # fallback when observations carry no joint names
+
+    @staticmethod
+    def fixed_calibration(target_fpr: float = 0.01) -> Calibration:
+        return Calibration(default=Threshold(threshold=1.0, scale=1.0), target_fpr=target_fpr)
+
+    def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:
+        """Nothing to learn: the expectations are written in the task."""
+        if progress is not None:
+            progress(len(trials), len(trials))
+        self.fitted = True
+
+    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = 0.01) -> Calibration:
+        """Fixed thresholds: any violation is an alarm, whatever the nominal trials show."""
+        self.calibration = self.fixed_calibration(target_fpr)
+        return self.calibration
+
+    def reset(self) -> None:
+        self.checker.reset()
+
+    def score_frame(self, context: FrameContext) -> Score:
+        start = context.trial_start if context.trial_start else None
+        return violations_score(self.checker.frame(context.observation, context.action, start))
+
+    def action_ended(self, action: ActionState, context: FrameContext | None) -> Score:
+        found = self.checker.action_ended(None if context is None else context.time)
+        score = violations_score(found)
+        score.details["action"] = action.name
+        return score
+
+    def trial_ended(self, context: FrameContext | None) -> Score:
+        return violations_score(self.checker.trial_ended())
