@@ -74,6 +74,8 @@ class ScoreTimeline(ReportModel):
     fused: list[float | None]
     detectors: dict[str, list[float | None]] = Field(default_factory=dict)
     levels: list[Level] = Field(default_factory=list)
+    frames_per_sample: int = Field(default=1, ge=1, description="Frames merged into each sample (maximum score, "
+                                   "worst level) once a long run outgrew full resolution.")
 
 
 class Segment(ReportModel):

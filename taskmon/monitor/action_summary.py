@@ -1,0 +1,187 @@
+"""What the monitor remembers about one running action, updated frame by frame.
+
+Per-action summaries are incremental (counts, sums, maxima, first alarms,
+a few evidence sentences), so an action of any length costs the same
+memory. When the action ends the summary becomes an :class:`ActionReport`
+with its verdict from :mod:`taskmon.monitor.fusion`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from taskmon.detectors.contract import DetectorScore
+from taskmon.monitor.fusion import (
+    NOMINAL,
+    ActionVerdict,
+    Fired,
+    Persistence,
+    action_verdict,
+    expectation_names,
+)
+from taskmon.monitor.observation import ActionState
+from taskmon.report.model import ActionReport, DetectorEvidence, PredictedAction
+from taskmon.task.model import TaskModel
+
+MAX_EVIDENCE = 5  # sentences kept per detector and action
+MAX_EXPECTATIONS = 20
+
+
+@dataclass
+class DetectorTally:
+    """One detector's scores during one action."""
+
+    name: str
+    type: str
+    count: int = 0
+    total: float = 0.0
+    peak: float = float("nan")
+    threshold: float | None = None
+    first_alarm: float | None = None
+    first_alarm_index: int | None = None
+    failure_mode: str | None = None
+    evidence: list[str] = field(default_factory=list)
+    expectations: list[str] = field(default_factory=list)
+    degraded: bool = False
+
+    def add(self, time: float, index: int, score: DetectorScore) -> None:
+        value = score.normalised
+        if math.isfinite(value):
+            self.count += 1
+            self.total += value
+            self.peak = value if not math.isfinite(self.peak) else max(self.peak, value)
+        if math.isfinite(score.threshold):
+            self.threshold = float(score.threshold)
+        if not score.alarm:
+            return
+        if self.first_alarm is None:
+            self.first_alarm, self.first_alarm_index = time, index
+        if score.failure_mode and self.failure_mode is None:
+            self.failure_mode = score.failure_mode
+        if score.evidence and score.evidence not in self.evidence and len(self.evidence) < MAX_EVIDENCE:
+            self.evidence.append(score.evidence)
+        for name in expectation_names(score.details):
+            if name not in self.expectations and len(self.expectations) < MAX_EXPECTATIONS:
+                self.expectations.append(name)
+
+    @property
+    def fired(self) -> bool:
+        return self.first_alarm is not None
+
+    def as_fired(self) -> Fired:
+        return Fired(self.name, float(self.first_alarm if self.first_alarm is not None else math.inf),
+                     self.peak, self.failure_mode, tuple(self.expectations), tuple(self.evidence))
+
+    def evidence_report(self) -> DetectorEvidence:
+        return DetectorEvidence(
+            detector=self.name, type=self.type, fired=self.fired,
+            max_score=None if not math.isfinite(self.peak) else round(self.peak, 5),
+            mean_score=round(self.total / self.count, 5) if self.count else None,
+            first_alarm=self.first_alarm, threshold=self.threshold, failure_mode=self.failure_mode,
+            evidence=list(self.evidence), degraded=self.degraded)
+
+
+class ActionTally:
+    """The running summary of one action, from its first frame to its last."""
+
+    def __init__(self, task: TaskModel, state: ActionState, time: float, index: int,
+                 detector_types: dict[str, str], min_duration_s: float) -> None:
+        self.task = task
+        self.state = state
+        self.start, self.start_frame = time, index
+        self.end, self.end_frame = time, index
+        self.detectors = {name: DetectorTally(name, kind) for name, kind in detector_types.items()}
+        self.persistence = Persistence(min_duration_s)
+        self.fused_peak = float("nan")
+        self.frames = 0
+        self.stale_frames = 0
+        self.confidence_total = 0.0
+        self.confidence_count = 0
+        self._verdict: ActionVerdict | None = None
+        self.end_alarm = False  # an end-of-action verdict (clip classifier) alarmed
+
+    @property
+    def name(self) -> str:
+        return self.state.name or f"action_{self.state.id}"
+
+    def add_frame(self, state: ActionState, time: float, index: int, fused: float,
+                  scores: dict[str, DetectorScore], stale: bool) -> bool:
+        """Feed one frame; True when this frame confirms a failure."""
+        self.state = state
+        self.end, self.end_frame = time, index
+        self.frames += 1
+        self.stale_frames += int(stale)
+        if state.confidence is not None and math.isfinite(state.confidence):
+            self.confidence_total += state.confidence
+            self.confidence_count += 1
+        if math.isfinite(fused):
+            self.fused_peak = fused if not math.isfinite(self.fused_peak) else max(self.fused_peak, fused)
+        for name, score in scores.items():
+            tally = self.detectors.get(name)
+            if tally is not None:
+                tally.add(time, index, score)
+        confirmed = self.persistence.update(time, index, fused)
+        if confirmed:
+            self._verdict = None
+        return confirmed
+
+    def add_end_scores(self, fused: float, scores: dict[str, DetectorScore]) -> None:
+        """End-of-action verdicts (clip classifiers): an alarm here fails the action at its end."""
+        for name, score in scores.items():
+            tally = self.detectors.get(name)
+            if tally is not None:
+                tally.add(self.end, self.end_frame, score)
+        if math.isfinite(fused):
+            self.fused_peak = fused if not math.isfinite(self.fused_peak) else max(self.fused_peak, fused)
+            if fused >= 1.0 and not self.persistence.confirmed:
+                self.end_alarm = True
+        self._verdict = None
+
+    def mark_degraded(self, name: str) -> None:
+        if name in self.detectors:
+            self.detectors[name].degraded = True
+
+    @property
+    def failed(self) -> bool:
+        return self.persistence.confirmed or self.end_alarm
+
+    @property
+    def onset(self) -> tuple[float | None, int | None]:
+        if self.persistence.confirmed:
+            return self.persistence.onset, self.persistence.onset_index
+        if self.end_alarm:
+            return self.end, self.end_frame
+        return None, None
+
+    def verdict(self) -> ActionVerdict:
+        """The verdict so far (cached until new evidence arrives)."""
+        if self._verdict is None or (self.failed and not self._verdict.failed):
+            fired = [t.as_fired() for t in self.detectors.values() if t.fired]
+            self._verdict = action_verdict(self.task, self.state.name, self.start, self.end, failed=self.failed,
+                                           onset=self.onset[0], peak_fused=self.fused_peak, fired=fired)
+        return self._verdict
+
+    @property
+    def current_verdict(self) -> str:
+        return self.verdict().verdict if self.failed else NOMINAL
+
+    def report(self) -> ActionReport:
+        self._verdict = None  # final: use all the evidence
+        verdict = self.verdict()
+        onset, onset_frame = self.onset
+        key_frames = sorted({self.start_frame, self.end_frame} | ({onset_frame} if onset_frame is not None else set()))
+        level = "error" if verdict.failed else (
+            "stale" if self.frames and self.stale_frames == self.frames else
+            "warn" if any(t.fired for t in self.detectors.values()) else "ok")
+        predicted = None
+        if self.state.predicted:
+            mean = self.confidence_total / self.confidence_count if self.confidence_count else 0.0
+            predicted = PredictedAction(confidence=round(min(max(mean, 0.0), 1.0), 4))
+        return ActionReport(
+            id=self.state.id, name=self.name, start=self.start, end=self.end,
+            start_frame=self.start_frame, end_frame=self.end_frame, verdict=verdict.verdict, level=level,
+            onset=onset, onset_frame=onset_frame, confidence=round(verdict.confidence, 4),
+            explanation=verdict.explanation, recovery=verdict.recovery, contributing=list(verdict.contributing),
+            detectors=[t.evidence_report() for t in self.detectors.values()], predicted=predicted,
+            key_frames=key_frames)

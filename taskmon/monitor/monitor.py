@@ -1,0 +1,460 @@
+"""The streaming runtime monitor: one observation in, one verdict out.
+
+``Monitor(task, detectors)`` is fed observations one at a time
+(:meth:`Monitor.step`) and returns a :class:`FrameVerdict` for each; at the
+end of the trial :meth:`Monitor.finish` returns the :class:`Report`. The
+same loop runs online (a robot feeding live observations) and offline
+(:func:`taskmon.monitor.offline.monitor_trial` replaying a recording with
+its recorded clock): time comes from the observations, never from the wall
+clock. ``perf_counter`` only measures how long detectors take, for the
+timings and the too-slow budget.
+
+The monitor must keep running whatever a plugin does. A detector that
+raises, or that is over its time budget for several consecutive frames, is
+isolated for the rest of the trial and reported as degraded. Missing or
+late inputs make the frame's level ``stale``; NaN readings are counted per
+stream. Memory is bounded: per-action summaries are incremental and the
+score timeline is decimated past its capacity.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from taskmon import __version__
+from taskmon.detectors.contract import Detector, DetectorScore, FrameContext, Score
+from taskmon.errors import PluginError
+from taskmon.features.cache import Feature, FeatureCache
+from taskmon.monitor.action_summary import ActionTally
+from taskmon.monitor.fusion import (
+    NOMINAL,
+    UNKNOWN_FAILURE,
+    Fired,
+    FusionConfig,
+    choose_failure_mode,
+    expectation_names,
+    failure_confidence,
+    fuse,
+)
+from taskmon.monitor.history import ScoreHistory
+from taskmon.monitor.observation import ActionState, Observation
+from taskmon.report.model import (
+    ActionReport,
+    DetectorEvidence,
+    Level,
+    MonitorHealth,
+    Report,
+    Timings,
+)
+from taskmon.task.model import TaskModel
+from taskmon.tracking.timeline import TimelineTracker
+from taskmon.trial.trial import GRIPPER, JOINT_POSITIONS, JOINT_VELOCITIES, TACTILE, WRENCH
+
+#: Task-YAML modality -> (observation attribute, sensor_times key).
+MODALITY_INPUTS: dict[str, tuple[str, str]] = {
+    "video": ("frame", "video"),
+    "joints": ("joint_positions", JOINT_POSITIONS),
+    "wrench": ("wrench", WRENCH),
+    "gripper": ("gripper", GRIPPER),
+    "tactile": ("tactile", TACTILE),
+}
+#: Streams whose readings are checked for NaN.
+NAN_STREAMS = (JOINT_POSITIONS, JOINT_VELOCITIES, WRENCH, GRIPPER, TACTILE)
+WARN_FRACTION = 0.8  # a fused score this close to the threshold is a warning
+
+
+class ActionTracker(Protocol):
+    """Anything that tells the monitor the current action: a recorded timeline, a behaviour tree, a predictor."""
+
+    def update(self, observation: Observation) -> ActionState: ...
+
+
+@dataclass
+class FrameVerdict:
+    """The monitor's answer for one observation."""
+
+    time: float
+    index: int
+    action: ActionState
+    level: Level
+    fused: float  # fused normalised score, NaN when no detector had an opinion
+    scores: dict[str, DetectorScore]
+    verdict: str = NOMINAL  # of the current action so far: nominal or a failure mode
+    alarm: bool = False  # the fused score is at or above the threshold on this frame
+    onset: float | None = None  # when the current action's failure began
+    explanation: str | None = None  # set once the current action has failed
+    stale_inputs: tuple[str, ...] = ()
+    degraded: tuple[str, ...] = ()  # detectors isolated so far
+
+    @property
+    def failed(self) -> bool:
+        return self.verdict != NOMINAL
+
+
+@dataclass
+class _DetectorRun:
+    """Runtime bookkeeping of one detector in one trial."""
+
+    detector: Detector
+    modalities: tuple[str, ...]
+    scored: int = 0
+    seconds: float = 0.0
+    over_budget: int = 0
+    consecutive_over: int = 0
+    calls: int = 0
+    degraded: str | None = None
+
+
+@dataclass
+class _InputHealth:
+    nan: dict[str, int] = field(default_factory=dict)
+    missing: dict[str, int] = field(default_factory=dict)
+    late: dict[str, int] = field(default_factory=dict)
+
+
+class Monitor:
+    """Streaming monitor of one trial (create a new one, or call :meth:`reset`, per trial).
+
+    ``max_detector_ms`` is the per-frame time budget of each detector
+    (None or 0: no budget); a detector over budget on ``slow_frames``
+    consecutive frames (after ``warmup_frames``) is isolated, one slow frame
+    is not enough. ``stale_after_s``: a reading older than this makes the
+    frame stale. ``history_frames``: full-resolution capacity of the score
+    timeline kept for the report. ``max_actions``: action reports kept; past
+    it the oldest nominal ones are dropped (counted in the health warnings),
+    failed ones are kept first. ``timer`` measures detector run time
+    (``time.perf_counter``; injectable for tests).
+    """
+
+    def __init__(self, task: TaskModel, detectors: Sequence[Detector], tracker: ActionTracker | None = None, *,
+                 trial_name: str = "stream", max_detector_ms: float | None = 1000.0, slow_frames: int = 10,
+                 warmup_frames: int = 3, stale_after_s: float = 0.5, history_frames: int = 20000,
+                 max_actions: int = 5000,
+                 fusion: FusionConfig | None = None, feature_classes: dict[str, type[Feature]] | None = None,
+                 timer: Callable[[], float] = _time.perf_counter) -> None:
+        names = [d.instance_name for d in detectors]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise PluginError(f"two detectors share the instance name {duplicates[0]!r}; give each a 'name:'")
+        self.task = task
+        self.detectors = list(detectors)
+        self.tracker: ActionTracker = tracker if tracker is not None else TimelineTracker(task)
+        self.trial_name = trial_name
+        self.max_detector_s = None if not max_detector_ms else float(max_detector_ms) / 1000.0
+        self.slow_frames = max(int(slow_frames), 1)
+        self.warmup_frames = max(int(warmup_frames), 0)
+        self.stale_after_s = float(stale_after_s)
+        self.fusion = fusion or FusionConfig.from_task(task, self.detectors)
+        self.timer = timer
+        needed = list(dict.fromkeys(f for d in self.detectors for f in getattr(d, "features", ())))
+        self.cache = FeatureCache(task, needed, classes=feature_classes)
+        self._history_frames = history_frames
+        self.max_actions = max(int(max_actions), 1)
+        self.reset()
+
+    # -- trial lifecycle ------------------------------------------------------------------
+    def reset(self, trial_name: str | None = None) -> None:
+        """Start a new trial: forget every per-trial state (detectors, features, tracker)."""
+        if trial_name is not None:
+            self.trial_name = trial_name
+        self._runs = {d.instance_name: _DetectorRun(d, tuple(getattr(d, "modalities", ()))) for d in self.detectors}
+        self._types = {d.instance_name: d.name for d in self.detectors}
+        for run in self._runs.values():
+            self._guarded(run, "reset", run.detector.reset)
+        self.cache.reset()
+        if hasattr(self.tracker, "reset"):
+            self.tracker.reset()  # type: ignore[attr-defined]
+        self.history = ScoreHistory(list(self._runs), capacity=self._history_frames)
+        self._inputs = _InputHealth()
+        self._actions: list[ActionReport] = []
+        self._dropped_actions = 0
+        self._current: ActionTally | None = None
+        self._current_key: tuple[Any, ...] | None = None
+        self._last_context: FrameContext | None = None
+        self._trial_start: float | None = None
+        self._frames = 0
+        self._stale_frames = 0
+        self._outside_frames = 0
+        self._step_seconds = 0.0
+        self._warnings: list[str] = []
+        self._trial_evidence: list[DetectorEvidence] = []
+        self._trial_scores: dict[str, DetectorScore] = {}
+        self._finished = False
+
+    @property
+    def degraded(self) -> dict[str, str]:
+        """Detector -> why it was isolated."""
+        return {name: run.degraded for name, run in self._runs.items() if run.degraded}
+
+    @property
+    def actions(self) -> list[ActionReport]:
+        """Reports of the actions finished so far."""
+        return list(self._actions)
+
+    # -- one frame ------------------------------------------------------------------------
+    def step(self, observation: Observation) -> FrameVerdict:
+        """Score one observation; returns the frame's verdict."""
+        if self._finished:
+            raise RuntimeError("Monitor.step after finish(): call reset() to monitor a new trial")
+        began = self.timer()
+        t, index = float(observation.time), int(observation.index)
+        if self._trial_start is None:
+            self._trial_start = t
+        self._frames += 1
+        bad_streams = self._count_nan(observation)
+        action = self.tracker.update(observation)
+        key = (action.id, action.index_in_trial, action.start_time) if action.known else None
+        if key != self._current_key:
+            self._end_action()
+            self._current_key = key
+            if action.known:
+                self._current = ActionTally(self.task, action, t, index, self._types, self.fusion.min_duration_s)
+                for name in self.degraded:
+                    self._current.mark_degraded(name)
+        if not action.known:
+            self._outside_frames += 1
+
+        self.cache.begin_frame(observation)
+        context = FrameContext(observation, action, self.cache, self.task, self._trial_start)
+        missing = self._missing_inputs(observation, bad_streams)
+        scores: dict[str, DetectorScore] = {}
+        stale_inputs: set[str] = set()
+        for name, run in self._runs.items():
+            if run.degraded:
+                continue
+            lacking = [m for m in run.modalities if m in missing]
+            if lacking:
+                stale_inputs.update(lacking)
+                continue
+            score = self._score(run, context)
+            if score is not None:
+                scores[name] = score
+        try:
+            self.cache.end_frame()
+        except Exception as exc:  # noqa: BLE001 - a feature plugin must not stop the monitor
+            self._warn(f"feature cache failed at frame {index}: {type(exc).__name__}: {exc}")
+        self._last_context = context
+
+        fused = fuse({n: s.normalised for n, s in scores.items()}, self.fusion)
+        alarm = math.isfinite(fused) and fused >= 1.0
+        stale = bool(stale_inputs)
+        self._stale_frames += int(stale)
+        tally = self._current
+        if tally is not None:
+            tally.add_frame(action, t, index, fused, scores, stale)
+        failed = tally is not None and tally.failed
+        if stale:
+            level: Level = "stale"
+        elif alarm and failed:
+            level = "error"
+        elif alarm or any(s.alarm for s in scores.values()) or (math.isfinite(fused) and fused >= WARN_FRACTION):
+            level = "warn"
+        else:
+            level = "ok"
+        self.history.append(t, fused, [scores[n].normalised if n in scores else math.nan for n in self._runs], level)
+        verdict = NOMINAL
+        explanation = onset = None
+        if tally is not None and failed:
+            decided = tally.verdict()
+            verdict, explanation, onset = decided.verdict, decided.explanation, decided.onset
+        self._step_seconds += self.timer() - began
+        return FrameVerdict(time=t, index=index, action=action, level=level, fused=fused, scores=scores,
+                            verdict=verdict, alarm=alarm, onset=onset, explanation=explanation,
+                            stale_inputs=tuple(sorted(stale_inputs)), degraded=tuple(self.degraded))
+
+    def _score(self, run: _DetectorRun, context: FrameContext) -> DetectorScore | None:
+        start = self.timer()
+        try:
+            score = run.detector.score(context)
+            if score is not None and not isinstance(score, DetectorScore):
+                raise TypeError(f"score() returned {type(score).__name__}, expected DetectorScore or None")
+        except Exception as exc:  # noqa: BLE001 - isolate the plugin, keep monitoring
+            self._degrade(run, f"raised {type(exc).__name__}: {exc} at frame {context.index} "
+                               f"(t = {context.time:.2f} s)")
+            return None
+        elapsed = self.timer() - start
+        run.calls += 1
+        run.seconds += elapsed
+        if score is not None:
+            run.scored += 1
+        if self.max_detector_s is not None and run.calls > self.warmup_frames:
+            if elapsed > self.max_detector_s:
+                run.over_budget += 1
+                run.consecutive_over += 1
+                if run.consecutive_over >= self.slow_frames:
+                    self._degrade(run, f"too slow: over its {self.max_detector_s * 1000:.0f} ms budget on "
+                                       f"{run.consecutive_over} consecutive frames (last {elapsed * 1000:.0f} ms, "
+                                       f"frame {context.index}, t = {context.time:.2f} s)")
+                    return None
+            else:
+                run.consecutive_over = 0
+        return score
+
+    def _degrade(self, run: _DetectorRun, reason: str) -> None:
+        if run.degraded:
+            return
+        run.degraded = reason
+        if self._current is not None:
+            self._current.mark_degraded(run.detector.instance_name)
+
+    def _guarded(self, run: _DetectorRun, what: str, call: Callable[..., Any], *args: Any) -> Any:
+        if run.degraded:
+            return None
+        try:
+            return call(*args)
+        except Exception as exc:  # noqa: BLE001
+            self._degrade(run, f"{what}() raised {type(exc).__name__}: {exc}")
+            return None
+
+    def _calibrated(self, run: _DetectorRun, raw: Any, action_id: int | None, what: str) -> DetectorScore | None:
+        if raw is None:
+            return None
+        if isinstance(raw, DetectorScore):
+            return raw
+        if not isinstance(raw, (Score, int, float)):
+            self._degrade(run, f"{what}() returned {type(raw).__name__}, expected a Score")
+            return None
+        return self._guarded(run, what, run.detector.calibrated, raw, action_id)
+
+    # -- inputs ---------------------------------------------------------------------------
+    def _count_nan(self, observation: Observation) -> set[str]:
+        bad: set[str] = set()
+        for stream in NAN_STREAMS:
+            value = observation.value_of(stream)
+            if value is None:
+                continue
+            if not np.all(np.isfinite(np.asarray(value, dtype=np.float64))):
+                bad.add(stream)
+                self._inputs.nan[stream] = self._inputs.nan.get(stream, 0) + 1
+        return bad
+
+    def _missing_inputs(self, observation: Observation, bad_streams: set[str]) -> set[str]:
+        """Modalities that are absent, NaN, or older than ``stale_after_s`` on this frame."""
+        missing: set[str] = set()
+        needed = {m for run in self._runs.values() if not run.degraded for m in run.modalities}
+        for modality in needed:
+            if modality not in MODALITY_INPUTS:
+                continue
+            attribute, stream = MODALITY_INPUTS[modality]
+            if getattr(observation, attribute, None) is None or stream in bad_streams:
+                missing.add(modality)
+                self._inputs.missing[modality] = self._inputs.missing.get(modality, 0) + 1
+                continue
+            read_at = observation.sensor_times.get(stream)
+            if read_at is None:
+                continue  # no timestamp given: trust the reading
+            if not math.isfinite(read_at) or observation.time - read_at > self.stale_after_s:
+                missing.add(modality)
+                self._inputs.late[modality] = self._inputs.late.get(modality, 0) + 1
+        return missing
+
+    def _warn(self, message: str) -> None:
+        if len(self._warnings) < 50 and message not in self._warnings:
+            self._warnings.append(message)
+
+    # -- action and trial ends ------------------------------------------------------------
+    def _end_action(self) -> None:
+        tally, self._current = self._current, None
+        if tally is None:
+            return
+        context = self._last_context
+        ended = ActionState(id=tally.state.id, name=tally.state.name, start_time=tally.start,
+                            elapsed=tally.end - tally.start, progress=tally.state.progress,
+                            predicted=tally.state.predicted, confidence=tally.state.confidence,
+                            index_in_trial=tally.state.index_in_trial)
+        end_scores: dict[str, DetectorScore] = {}
+        for name, run in self._runs.items():
+            if run.degraded or context is None:
+                continue
+            raw = self._guarded(run, "action_ended", run.detector.action_ended, ended, context)
+            score = self._calibrated(run, raw, ended.id, "action_ended")
+            if score is not None:
+                end_scores[name] = score
+        for name in self.degraded:
+            tally.mark_degraded(name)
+        if end_scores:
+            tally.add_end_scores(fuse({n: s.normalised for n, s in end_scores.items()}, self.fusion), end_scores)
+        self._actions.append(tally.report())
+        if len(self._actions) > self.max_actions:
+            oldest = next((i for i, a in enumerate(self._actions) if a.verdict == NOMINAL), 0)
+            del self._actions[oldest]
+            self._dropped_actions += 1
+
+    def finish(self) -> Report:
+        """End the trial: close the running action, ask detectors for trial verdicts, build the report."""
+        if self._finished:
+            raise RuntimeError("Monitor.finish called twice: call reset() to monitor a new trial")
+        self._end_action()
+        for name, run in self._runs.items():
+            if run.degraded:
+                continue
+            raw = self._guarded(run, "trial_ended", run.detector.trial_ended, self._last_context)
+            score = self._calibrated(run, raw, None, "trial_ended")
+            if score is not None:
+                self._trial_scores[name] = score
+        self._finished = True
+        return self._report()
+
+    def _report(self) -> Report:
+        trial_evidence = [
+            DetectorEvidence(detector=name, type=self._types[name], fired=score.alarm,
+                             max_score=score.normalised if math.isfinite(score.normalised) else None,
+                             mean_score=None, threshold=score.threshold if math.isfinite(score.threshold) else None,
+                             failure_mode=score.failure_mode,
+                             evidence=[score.evidence] if score.evidence else [],
+                             first_alarm=None, degraded=False)
+            for name, score in self._trial_scores.items()]
+        for name, reason in self.degraded.items():
+            trial_evidence.append(DetectorEvidence(detector=name, type=self._types[name], fired=False,
+                                                   max_score=None, evidence=[reason], degraded=True))
+        failed = [a for a in self._actions if a.verdict != NOMINAL]
+        verdict, failed_action, onset = NOMINAL, None, None
+        if failed:
+            first = min(failed, key=lambda a: a.onset if a.onset is not None else a.end)
+            verdict, failed_action, onset, confidence = first.verdict, first.name, first.onset, first.confidence
+            summary = (f"Failed: {first.verdict} during '{first.name}'"
+                       + (f" at {first.onset:.2f} s" if first.onset is not None else "") + ". "
+                       + first.explanation)
+        elif any(s.alarm for s in self._trial_scores.values()):
+            alarms = [s for s in self._trial_scores.values() if s.alarm]
+            fired = [Fired(s.detector, 0.0, s.normalised, s.failure_mode, expectation_names(s.details),
+                           (s.evidence,) if s.evidence else ()) for s in alarms]
+            mode, how = choose_failure_mode(self.task, None, fired, allowed=self.task.failure_modes)
+            verdict = mode.name if mode is not None else UNKNOWN_FAILURE
+            confidence = failure_confidence(max(s.normalised for s in alarms), len(alarms), how)
+            words = " ".join(s.evidence for s in alarms if s.evidence)
+            summary = (f"Failed: {verdict}, from the trial-level verdict of {', '.join(s.detector for s in alarms)}. "
+                       f"{words}" + (f" Recovery: {mode.recovery}" if mode is not None and mode.recovery else ""))
+        else:
+            confidence = min((a.confidence for a in self._actions), default=0.5)
+            summary = (f"All {len(self._actions)} actions ran as expected." if self._actions
+                       else "No action was tracked in this trial.")
+        warnings = list(self._warnings)
+        if self._dropped_actions:
+            warnings.append(f"{self._dropped_actions} older action reports were dropped to bound memory "
+                            f"(max_actions = {self.max_actions}); nominal ones go first")
+        if self._outside_frames:
+            warnings.append(f"{self._outside_frames} frames outside any known action (not in the action list)")
+        for modality, count in sorted(self._inputs.missing.items()):
+            warnings.append(f"{modality}: missing or NaN in {count} frames")
+        for modality, count in sorted(self._inputs.late.items()):
+            warnings.append(f"{modality}: older than {self.stale_after_s:g} s in {count} frames")
+        frames = max(self._frames, 1)
+        timings = Timings(
+            detectors_ms={name: round(run.seconds / max(run.calls, 1) * 1000.0, 4) for name, run in self._runs.items()},
+            features_ms={name: round(sec / frames * 1000.0, 4) for name, sec in self.cache.compute_seconds.items()},
+            frame_ms=round(self._step_seconds / frames * 1000.0, 4))
+        return Report(
+            taskmon_version=__version__, task=self.task.task, trial=self.trial_name, verdict=verdict,
+            failed_action=failed_action, onset=onset, confidence=round(float(min(max(confidence, 0.0), 1.0)), 4),
+            summary=summary.strip(), actions=list(self._actions), trial_evidence=trial_evidence,
+            scores=self.history.timeline() if self._frames else None,
+            health=MonitorHealth(frames=self._frames, stale_frames=self._stale_frames, degraded=self.degraded,
+                                 nan_readings=dict(sorted(self._inputs.nan.items())), warnings=warnings),
+            timings=timings)

@@ -1,0 +1,95 @@
+"""Offline monitoring: replay a recorded trial through the streaming monitor.
+
+Offline is not a second implementation: it is the streaming loop fed with
+recorded observations and the recorded clock, so what ``taskmon monitor``
+reports on a recording is what the robot would have seen live. The report
+additionally carries what only a recording knows: its ground truth and the
+human actions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from taskmon.detectors.contract import Detector
+from taskmon.monitor.monitor import ActionTracker, FrameVerdict, Monitor
+from taskmon.monitor.observation import ActionState, Observation, observations_from_trial
+from taskmon.report.model import GroundTruth, Report, Segment
+from taskmon.task.model import TaskModel
+from taskmon.tracking.timeline import TimelineTracker
+from taskmon.trial.trial import Trial, action_segments
+
+
+class PredictedTimelineTracker:
+    """The recorded-timeline tracker for a timeline a model predicted: marks actions as predicted.
+
+    The per-frame confidence comes from ``trial.action_confidence`` (looked
+    up by the observation's index) and is averaged per action in the report.
+    """
+
+    def __init__(self, task: TaskModel, confidence: np.ndarray | None,
+                 expected_durations: Mapping[int, float] | None = None) -> None:
+        self._timeline = TimelineTracker(task, expected_durations)
+        self._confidence = None if confidence is None else np.asarray(confidence, dtype=np.float64)
+
+    def reset(self) -> None:
+        self._timeline.reset()
+
+    def update(self, observation: Observation) -> ActionState:
+        state = self._timeline.update(observation)
+        state.predicted = True
+        if self._confidence is not None and 0 <= observation.index < len(self._confidence):
+            state.confidence = float(self._confidence[observation.index])
+        return state
+
+
+def tracker_for(task: TaskModel, trial: Trial, expected_durations: Mapping[int, float] | None = None) -> ActionTracker:
+    """The tracker a recorded trial calls for: its timeline, marked predicted when a model made it."""
+    if trial.actions_predicted:
+        return PredictedTimelineTracker(task, trial.action_confidence, expected_durations)
+    return TimelineTracker(task, expected_durations)
+
+
+def needs_frames(detectors: Sequence[Detector]) -> bool:
+    """Decode video only when some detector looks at frames or at image features."""
+    return any("video" in getattr(d, "modalities", ()) or bool(getattr(d, "features", ())) for d in detectors)
+
+
+def monitor_trial(task: TaskModel, detectors: Sequence[Detector], trial: Trial, *,
+                  tracker: ActionTracker | None = None, expected_durations: Mapping[int, float] | None = None,
+                  on_frame: Callable[[FrameVerdict], None] | None = None, with_frames: bool | None = None,
+                  **monitor_options: Any) -> Report:
+    """Monitor a recorded trial and return its report (``monitor_options`` go to :class:`Monitor`).
+
+    ``on_frame`` sees every :class:`FrameVerdict` (``taskmon eval`` collects
+    per-frame scores this way).
+    """
+    monitor = Monitor(task, detectors, tracker or tracker_for(task, trial, expected_durations),
+                      trial_name=trial.name, **monitor_options)
+    frames = needs_frames(detectors) if with_frames is None else with_frames
+    for observation in observations_from_trial(trial, with_frames=frames):
+        verdict = monitor.step(observation)
+        if on_frame is not None:
+            on_frame(verdict)
+    report = monitor.finish()
+    return attach_recording(report, task, trial)
+
+
+def attach_recording(report: Report, task: TaskModel, trial: Trial) -> Report:
+    """Add what the recording knows: ground truth and human action segments."""
+    labels = trial.labels
+    if labels.outcome is not None or labels.anomalies:
+        name = labels.outcome_name or (task.outcome_names().get(labels.outcome) if labels.outcome is not None
+                                       else None)
+        report.ground_truth = GroundTruth(outcome=labels.outcome, outcome_name=name,
+                                          anomalies=[(int(s), int(e)) for s, e in labels.anomalies])
+    if trial.human_actions is not None and len(trial.human_actions) == trial.n_frames:
+        names = {h.id: h.name for h in task.human_actions}
+        report.human_actions = [
+            Segment(label=names.get(hid, f"human_{hid}"), start=float(trial.frame_times[s]),
+                    end=float(trial.frame_times[e]), start_frame=s, end_frame=e)
+            for hid, s, e in action_segments(trial.human_actions)]
+    return report
