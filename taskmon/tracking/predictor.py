@@ -1,0 +1,256 @@
+"""Action predictors: robot-action timelines for recordings that have none.
+
+Many recordings carry no action timeline (ARMBench, FINO-Net, a bag without
+the behaviour tree's state): without one the monitor cannot frame its
+scores by action, samplers cannot sample per action and ROIs cannot be
+cropped. An :class:`ActionPredictor` learns from a few trials that do have
+a timeline and labels the others frame by frame, with a confidence per
+frame. Trials it labelled are marked ``actions_predicted = True`` so the
+report can say that the boundaries are a model's guess, not the robot's.
+
+Predictors are plugins found through the ``taskmon.action_predictors``
+entry-point group, saved like detectors (a JSON file plus safetensors, never
+pickle). Core never imports a predictor by name.
+"""
+
+from __future__ import annotations
+
+import json
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from taskmon.errors import ModelFileError, PluginError, TrialError
+from taskmon.task.model import TaskModel
+from taskmon.trial.trial import Trial, action_segments
+
+PREDICTOR_GROUP = "taskmon.action_predictors"
+FORMAT = "taskmon-action-predictor"
+FORMAT_VERSION = 1
+CONFIG_FILE = "predictor.json"
+TENSOR_FILE = "tensors.safetensors"
+
+
+class ActionPredictor(ABC):
+    """Labels each frame of a trial with a robot action id and a confidence in [0, 1].
+
+    Subclasses implement :meth:`fit` and :meth:`predict`; learned arrays go
+    through :meth:`state_tensors` / :meth:`load_state_tensors`, small state
+    through :meth:`extra_state` / :meth:`load_extra_state`.
+    """
+
+    #: Entry-point name (the ``type`` in models.json's ``action_predictor``).
+    name: ClassVar[str] = "action_predictor"
+    version: ClassVar[str] = "1"
+
+    def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None) -> None:
+        self.task = task
+        self.config: dict[str, Any] = {**self.default_config(), **dict(config or {})}
+        self.fitted = False
+
+    @classmethod
+    def default_config(cls) -> dict[str, Any]:
+        return {}
+
+    @abstractmethod
+    def fit(self, trials: Sequence[Trial]) -> None:
+        """Learn from trials that have a recorded timeline (``trial.actions``)."""
+
+    @abstractmethod
+    def predict(self, trial: Trial) -> tuple[np.ndarray, np.ndarray]:
+        """(actions (M,) int action ids of the task, confidence (M,) float in [0, 1])."""
+
+    # -- persistence --------------------------------------------------------------
+    def state_tensors(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def load_state_tensors(self, tensors: Mapping[str, np.ndarray]) -> None:
+        """Restore arrays saved by :meth:`state_tensors`."""
+
+    def extra_state(self) -> dict[str, Any]:
+        return {}
+
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`extra_state` returned."""
+
+    def save(self, folder: str | Path) -> Path:
+        """Write ``folder/predictor.json`` and ``folder/tensors.safetensors``."""
+        from safetensors.numpy import save_file
+
+        out = Path(folder)
+        out.mkdir(parents=True, exist_ok=True)
+        tensors = {k: _as_numpy(v) for k, v in self.state_tensors().items()}
+        save_file(tensors, str(out / TENSOR_FILE), metadata={"format": FORMAT, "type": self.name})
+        meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "type": self.name, "version": self.version,
+                "task": self.task.task, "config": self.config, "fitted": self.fitted, "state": self.extra_state()}
+        (out / CONFIG_FILE).write_text(json.dumps(meta, indent=1, default=_json_default))
+        return out
+
+    @classmethod
+    def load(cls, folder: str | Path, task: TaskModel) -> ActionPredictor:
+        """Load a predictor saved by :meth:`save`; refuse files taskmon did not write."""
+        folder = Path(folder)
+        meta = read_predictor_meta(folder)
+        if meta["type"] != cls.name:
+            raise ModelFileError(f"{folder / CONFIG_FILE}: holds a {meta['type']!r} predictor, not {cls.name!r}")
+        if str(meta.get("version")) != str(cls.version):
+            raise ModelFileError(f"{folder / CONFIG_FILE}: written by {cls.name} version {meta.get('version')}, "
+                                 f"this is version {cls.version}; refit the action predictor")
+        predictor = cls(task, meta.get("config") or {})
+        predictor.fitted = bool(meta.get("fitted", True))
+        predictor.load_state_tensors(_read_tensors(folder))
+        predictor.load_extra_state(meta.get("state") or {})
+        return predictor
+
+
+def read_predictor_meta(folder: Path) -> dict[str, Any]:
+    path = Path(folder) / CONFIG_FILE
+    if not path.exists():
+        raise ModelFileError(f"{path}: no saved action predictor here (missing {CONFIG_FILE})")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelFileError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ModelFileError(f"{path}: not a taskmon action-predictor file (refusing to load foreign files)")
+    if meta.get("format_version") != FORMAT_VERSION or "type" not in meta:
+        raise ModelFileError(f"{path}: unsupported action-predictor file version {meta.get('format_version')!r}")
+    return meta
+
+
+def _read_tensors(folder: Path) -> dict[str, np.ndarray]:
+    from safetensors import SafetensorError, safe_open
+    from safetensors.numpy import load_file
+
+    path = folder / TENSOR_FILE
+    if not path.exists():
+        raise ModelFileError(f"{path}: missing tensor file")
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            if (f.metadata() or {}).get("format") != FORMAT:
+                raise ModelFileError(f"{path}: not written by taskmon (refusing to load foreign tensors)")
+        return load_file(str(path))
+    except SafetensorError as exc:
+        raise ModelFileError(f"{path}: corrupt safetensors file ({exc})") from None
+
+
+# -- discovery ------------------------------------------------------------------------
+def installed_action_predictors() -> dict[str, str]:
+    """Entry-point name -> target (module:attribute) of every installed predictor."""
+    return {ep.name: ep.value for ep in entry_points(group=PREDICTOR_GROUP)}
+
+
+def action_predictor_class(name: str,
+                           extra: Mapping[str, type[ActionPredictor]] | None = None) -> type[ActionPredictor]:
+    """The predictor class registered under ``name`` (``extra`` first, then entry points)."""
+    if extra and name in extra:
+        return extra[name]
+    found = {ep.name: ep for ep in entry_points(group=PREDICTOR_GROUP)}
+    if name not in found:
+        known = ", ".join(sorted(found)) or "none"
+        raise PluginError(f"no action predictor named {name!r} is installed (installed: {known})")
+    try:
+        cls = found[name].load()
+    except Exception as exc:  # noqa: BLE001 - one clear message instead of a deep traceback
+        raise PluginError(f"action predictor {name!r} ({found[name].value}) does not load: "
+                          f"{type(exc).__name__}: {exc}") from None
+    if not (isinstance(cls, type) and issubclass(cls, ActionPredictor)):
+        raise PluginError(f"action predictor {name!r} ({found[name].value}) is not an ActionPredictor subclass")
+    return cls
+
+
+# -- how fit and monitor use a predictor ------------------------------------------------
+def trials_with_timeline(trials: Sequence[Trial]) -> list[Trial]:
+    """Trials whose action timeline was recorded (not predicted): what a predictor learns from."""
+    return [t for t in trials if t.actions is not None and not t.actions_predicted]
+
+
+def fit_action_predictor(task: TaskModel, trials: Sequence[Trial], type_name: str, folder: str | Path,
+                         config: Mapping[str, Any] | None = None,
+                         extra: Mapping[str, type[ActionPredictor]] | None = None) -> dict[str, Any]:
+    """Train a predictor on the trials with a timeline and save it; returns models.json's entry.
+
+    ``taskmon fit`` calls this when some trials lack a timeline (or when
+    asked to), with ``folder = MODELS_DIR/action_predictor``, and stores the
+    returned ``{"type": ..., "dir": "action_predictor"}`` under
+    ``"action_predictor"`` in models.json.
+    """
+    labelled = trials_with_timeline(trials)
+    if not labelled:
+        raise TrialError("cannot train an action predictor: no trial has a recorded action timeline "
+                         "(robot_actions.npy)")
+    predictor = action_predictor_class(type_name, extra)(task, config)
+    predictor.fit(labelled)
+    predictor.fitted = True
+    predictor.save(folder)
+    return {"type": type_name, "dir": Path(folder).name, "trials": len(labelled)}
+
+
+def load_action_predictor(models_dir: str | Path, entry: Mapping[str, Any] | None, task: TaskModel,
+                          extra: Mapping[str, type[ActionPredictor]] | None = None) -> ActionPredictor | None:
+    """The predictor named by models.json's ``action_predictor`` entry (None when the entry is null)."""
+    if not entry:
+        return None
+    if "type" not in entry or "dir" not in entry:
+        raise ModelFileError(f"{Path(models_dir) / 'models.json'}: action_predictor needs 'type' and 'dir', "
+                             f"got {dict(entry)!r}")
+    cls = action_predictor_class(str(entry["type"]), extra)
+    return cls.load(Path(models_dir) / str(entry["dir"]), task)
+
+
+def fill_missing_timeline(trial: Trial, predictor: ActionPredictor | None) -> bool:
+    """Give a trial without a recorded timeline the predictor's one; True when it did.
+
+    Sets ``trial.actions``, ``trial.actions_predicted = True`` and
+    ``trial.action_confidence``. A recorded timeline is never overwritten.
+    """
+    if trial.actions is not None or predictor is None:
+        return False
+    actions, confidence = predictor.predict(trial)
+    actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+    confidence = np.clip(np.asarray(confidence, dtype=np.float64).reshape(-1), 0.0, 1.0)
+    if len(actions) != trial.n_frames or len(confidence) != trial.n_frames:
+        raise PluginError(f"action predictor {predictor.name!r} returned {len(actions)} actions and "
+                          f"{len(confidence)} confidences for trial {trial.name!r} of {trial.n_frames} frames")
+    known = {a.id for a in predictor.task.actions}
+    bad = sorted(set(np.unique(actions).tolist()) - known)
+    if bad:
+        raise PluginError(f"action predictor {predictor.name!r} returned action ids {bad} that task "
+                          f"{predictor.task.task!r} does not define")
+    trial.actions = actions
+    trial.actions_predicted = True
+    trial.action_confidence = confidence
+    return True
+
+
+def predicted_segments(trial: Trial) -> list[tuple[int, int, int, float]]:
+    """(action id, first frame, last frame, mean confidence) per predicted action run.
+
+    What the report's ``ActionReport.predicted.confidence`` shows. For a
+    recorded timeline the confidence is 1.
+    """
+    if trial.actions is None:
+        return []
+    conf = trial.action_confidence if trial.actions_predicted and trial.action_confidence is not None else None
+    return [(a, s, e, 1.0 if conf is None else float(np.mean(conf[s:e + 1])))
+            for a, s, e in action_segments(trial.actions)]
+
+
+def _as_numpy(value: Any) -> np.ndarray:
+    if hasattr(value, "detach"):
+        value = value.detach().cpu().numpy()
+    return np.ascontiguousarray(np.asarray(value))
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot store {type(value).__name__} in an action predictor's JSON config")
