@@ -1,0 +1,295 @@
+"""Task-aware motion expectations: what should move where, and when, in each action (beyond the thesis).
+
+The thesis' flow predictor only expects past motion to continue, so it
+misses failures that show as *absent* motion (the person never approaches:
+AUC-ROC 0.26). This detector learns from nominal trials, per action and per
+region of interest of the task YAML (``Action.rois``, plus the whole image),
+how the scene moves as a function of the action's progress:
+
+- per frame, the motion of the region after camera compensation (the
+  registered camera motion subtracted) and with the robot body masked out:
+  mean magnitude and mean flow vector (direction);
+- per progress bin (elapsed time over the action's nominal median
+  duration), the mean and spread of those statistics and of the motion
+  accumulated since the action began.
+
+At run time it flags *unexpected* motion (magnitude or direction far above
+what nominal trials show at this point of the action: a falling book) and
+*missing* motion (accumulated motion far below the nominal amount by this
+point: nobody came to take the object). ``Action.motions.scene`` refines it
+per region: ``none`` checks only for unexpected motion, ``some`` checks both
+and ``any`` skips the region; regions not listed are checked both ways.
+
+Raw score: the largest standardised deviation (z) over regions and checks;
+the evidence names the region, the action and the numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from taskmon.detectors.contract import Detector, FrameContext, ProgressCallback, Score
+from taskmon.features.cache import FeatureCache
+from taskmon.monitor.observation import observations_from_trial
+from taskmon.task.model import BoxROI, ObjectROI, TaskModel
+from taskmon.tracking.timeline import TimelineTracker
+from taskmon.trial.trial import Trial
+
+from .features import BodyFrame, FlowFrame, camera_flow
+
+WHOLE_IMAGE = "image"
+STAT_NAMES = ("magnitude", "vx", "vy", "cumulative")
+
+
+@dataclass
+class RegionStats:
+    """Per progress bin: mean and standard deviation of each statistic, and how many frames fed it."""
+
+    mean: np.ndarray  # (bins, 4)
+    std: np.ndarray  # (bins, 4)
+    count: np.ndarray  # (bins,)
+
+
+class MotionExpectationDetector(Detector):
+    name: ClassVar[str] = "motion_expectation"
+    version: ClassVar[str] = "1"
+    modalities: ClassVar[tuple[str, ...]] = ("video",)
+    features: ClassVar[tuple[str, ...]] = ("flow", "registration", "body")
+    per_action_thresholds: ClassVar[bool] = False
+
+    @classmethod
+    def default_config(cls) -> dict[str, Any]:
+        return {
+            "bins": 10,
+            "whole_image": True,
+            "moving_px": 0.5,  # per-pixel residual below this is noise
+            "floor_px": 0.05,  # added to spreads so a perfectly still nominal region does not divide by 0
+            "missing_weight": 1.0,
+            "compensate_camera": True,
+            "smooth": 0.5,  # EMA factor on the per-frame magnitude (0 = none)
+        }
+
+    def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
+                 instance_name: str | None = None) -> None:
+        super().__init__(task, config, instance_name)
+        self.stats: dict[tuple[int, str], RegionStats] = {}
+        self.durations: dict[int, float] = {}
+        self.reset()
+
+    # -- regions ----------------------------------------------------------------------
+    def _regions(self, action_id: int | None) -> list[tuple[str, Any, str]]:
+        """(name, roi or None for the whole image, expectation none|some|both) of an action."""
+        out: list[tuple[str, Any, str]] = []
+        if self.config["whole_image"]:
+            out.append((WHOLE_IMAGE, None, "both"))
+        action = next((a for a in self.task.actions if a.id == action_id), None)
+        if action is None:
+            return out
+        expected = {m.roi: m.expected for m in action.motions.scene}
+        for roi in action.rois:
+            mode = {"none": "none", "some": "some", "any": "skip"}.get(expected.get(roi.name, ""), "both")
+            if mode != "skip":
+                out.append((roi.name, roi, mode))
+        return out
+
+    @staticmethod
+    def _box(roi: Any, context: FrameContext, size: tuple[int, int]) -> tuple[int, int, int, int] | None:
+        w, h = size
+        frame = context.observation.frame
+        fw = frame.shape[1] if frame is not None else w
+        fh = frame.shape[0] if frame is not None else h
+        sx, sy = w / fw, h / fh
+        if isinstance(roi, BoxROI):
+            x0, y0, x1, y1 = roi.box
+        elif isinstance(roi, ObjectROI):
+            boxes = [context.observation.object_boxes.get(o) for o in roi.objects]
+            boxes = [b for b in boxes if b is not None and np.all(np.isfinite(b))]
+            if not boxes:
+                return None
+            arr = np.array(boxes, dtype=np.float64)
+            x0, y0 = arr[:, 0].min() - roi.margin, arr[:, 1].min() - roi.margin
+            x1, y1 = arr[:, 2].max() + roi.margin, arr[:, 3].max() + roi.margin
+            if roi.axis == "x":
+                y0, y1 = 0, fh
+            elif roi.axis == "y":
+                x0, x1 = 0, fw
+        else:
+            return None
+        bx0, by0 = int(max(0, np.floor(x0 * sx))), int(max(0, np.floor(y0 * sy)))
+        bx1, by1 = int(min(w, np.ceil(x1 * sx))), int(min(h, np.ceil(y1 * sy)))
+        if bx1 - bx0 < 2 or by1 - by0 < 2:
+            return None
+        return bx0, by0, bx1, by1
+
+    # -- per-frame statistics -------------------------------------------------------------
+    def reset(self) -> None:
+        self._action_key: tuple[int | None, float] | None = None
+        self._cumulative: dict[str, float] = {}
+        self._smoothed: dict[str, float] = {}
+
+    def _frame_stats(self, context: FrameContext) -> dict[str, np.ndarray] | None:
+        """Per region: (magnitude, vx, vy, cumulative) this frame, after compensation and masking."""
+        key = (context.action.id, context.action.start_time)
+        if key != self._action_key:
+            self._action_key = key
+            self._cumulative = {}
+            self._smoothed = {}
+        frame: FlowFrame | None = context.features.get("flow")
+        if frame is None or frame.flow is None:
+            return None
+        residual = frame.flow
+        if self.config["compensate_camera"]:
+            explained = camera_flow(context.features)
+            if explained is not None:
+                residual = residual - explained
+        body: BodyFrame | None = context.features.get("body")
+        keep = None if body is None or body.mask.shape != residual.shape[:2] else ~body.mask
+        magnitude = np.sqrt(residual[..., 0] ** 2 + residual[..., 1] ** 2)
+        moving = magnitude > float(self.config["moving_px"])
+        size = frame.size
+        alpha = float(self.config["smooth"])
+        out: dict[str, np.ndarray] = {}
+        for name, roi, _ in self._regions(context.action.id):
+            box = (0, 0, size[0], size[1]) if roi is None else self._box(roi, context, size)
+            if box is None:
+                continue
+            x0, y0, x1, y1 = box
+            sel = moving[y0:y1, x0:x1]
+            if keep is not None:
+                sel = sel & keep[y0:y1, x0:x1]
+            area = (y1 - y0) * (x1 - x0) if keep is None else max(int(keep[y0:y1, x0:x1].sum()), 1)
+            if sel.any():
+                m = float(magnitude[y0:y1, x0:x1][sel].sum() / area)
+                v = residual[y0:y1, x0:x1][sel].sum(axis=0) / area
+            else:
+                m, v = 0.0, np.zeros(2)
+            if alpha > 0 and name in self._smoothed:
+                m = alpha * self._smoothed[name] + (1 - alpha) * m
+            self._smoothed[name] = m
+            self._cumulative[name] = self._cumulative.get(name, 0.0) + m
+            out[name] = np.array([m, -float(v[0]), -float(v[1]), self._cumulative[name]])  # forward direction
+        return out
+
+    def _progress_bin(self, action_id: int | None, elapsed: float) -> tuple[int, float] | None:
+        duration = self.durations.get(int(action_id)) if action_id is not None else None
+        if not duration:
+            return None
+        progress = elapsed / duration
+        bins = int(self.config["bins"])
+        return min(bins - 1, max(0, int(progress * bins))), progress
+
+    # -- learning --------------------------------------------------------------------------
+    def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:
+        durations: dict[int, list[float]] = {}
+        for trial in trials:
+            for action_id, start, end in trial.action_segments():
+                durations.setdefault(action_id, []).append(
+                    float(trial.frame_times[end] - trial.frame_times[start]) + 1.0 / max(trial.fps, 1e-6))
+        self.durations = {a: float(np.median(v)) for a, v in durations.items()}
+        bins = int(self.config["bins"])
+        samples: dict[tuple[int, str], list[list[np.ndarray]]] = {}
+        cache = FeatureCache(self.task, self.features)
+        for i, trial in enumerate(trials):
+            for context in _contexts(self, trial, cache):
+                stats = self._frame_stats(context)
+                located = self._progress_bin(context.action.id, context.action.elapsed)
+                if stats is None or located is None:
+                    continue
+                b, _ = located
+                for region, values in stats.items():
+                    per_bin = samples.setdefault((int(context.action.id), region), [[] for _ in range(bins)])
+                    per_bin[b].append(values)
+            if progress:
+                progress(i + 1, len(trials))
+        self.stats = {}
+        for key, per_bin in samples.items():
+            mean = np.zeros((bins, len(STAT_NAMES)))
+            std = np.zeros((bins, len(STAT_NAMES)))
+            count = np.array([len(v) for v in per_bin], dtype=np.float64)
+            for b in range(bins):
+                # an empty bin borrows its nearest filled neighbour (actions that end early in some trials)
+                src = b if per_bin[b] else _nearest_filled(per_bin, b)
+                if src is None:
+                    continue
+                arr = np.array(per_bin[src])
+                mean[b], std[b] = arr.mean(axis=0), arr.std(axis=0)
+            self.stats[key] = RegionStats(mean, std, count)
+        self.reset()
+        self.fitted = True
+
+    # -- scoring ---------------------------------------------------------------------------
+    def score_frame(self, context: FrameContext) -> Score | None:
+        stats = self._frame_stats(context)
+        if stats is None or context.action.id is None:
+            return None
+        located = self._progress_bin(context.action.id, context.action.elapsed)
+        if located is None:
+            return None
+        b, progress = located
+        floor = float(self.config["floor_px"])
+        best: tuple[float, str] | None = None
+        per_region: dict[str, float] = {}
+        action = context.action.name or f"action {context.action.id}"
+        for name, _, mode in self._regions(context.action.id):
+            if name not in stats or (int(context.action.id), name) not in self.stats:
+                continue
+            learned = self.stats[(int(context.action.id), name)]
+            value, mean, std = stats[name], learned.mean[b], learned.std[b]
+            spread = std + floor + 0.1 * np.abs(mean)
+            z_mag = (value[0] - mean[0]) / spread[0]
+            z_dir = float(np.max(np.abs(value[1:3] - mean[1:3]) / spread[1:3]))
+            unexpected = max(z_mag, min(z_dir, z_mag + 3.0))  # direction counts once something moves
+            candidates = [(unexpected, (f"unexpected motion in region '{name}' during '{action}': "
+                                        f"{value[0]:.2f} px/frame towards ({value[1]:+.1f}, {value[2]:+.1f}) at "
+                                        f"{progress:.0%} of the action, nominal {mean[0]:.2f} +- {std[0]:.2f}"))]
+            if mode in ("some", "both"):
+                spread_c = std[3] + floor * (b + 1) + 0.1 * abs(mean[3])
+                z_miss = float(self.config["missing_weight"]) * (mean[3] - value[3]) / spread_c
+                candidates.append((z_miss, (f"missing motion in region '{name}' during '{action}': "
+                                            f"{value[3]:.1f} px accumulated by {progress:.0%} of the action, "
+                                            f"nominal {mean[3]:.1f} +- {std[3]:.1f}")))
+            for z, sentence in candidates:
+                per_region[name] = max(per_region.get(name, -np.inf), float(z))
+                if best is None or z > best[0]:
+                    best = (float(z), sentence)
+        if best is None:
+            return None
+        return Score(value=best[0], evidence=best[1], details={"regions": per_region, "progress": progress})
+
+    # -- persistence -----------------------------------------------------------------------
+    def extra_state(self) -> dict[str, Any]:
+        return {"durations": {str(k): v for k, v in self.durations.items()},
+                "stats": [{"action": a, "region": r, "mean": s.mean.tolist(), "std": s.std.tolist(),
+                           "count": s.count.tolist()} for (a, r), s in self.stats.items()]}
+
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
+        self.durations = {int(k): float(v) for k, v in state.get("durations", {}).items()}
+        self.stats = {(int(s["action"]), str(s["region"])): RegionStats(np.array(s["mean"]), np.array(s["std"]),
+                                                                        np.array(s["count"]))
+                      for s in state.get("stats", [])}
+
+
+def _nearest_filled(per_bin: list[list[np.ndarray]], b: int) -> int | None:
+    filled = [i for i, v in enumerate(per_bin) if v]
+    if not filled:
+        return None
+    return min(filled, key=lambda i: abs(i - b))
+
+
+def _contexts(detector: Detector, trial: Trial, cache: FeatureCache):  # type: ignore[no-untyped-def]
+    """Replay a trial as FrameContexts with a shared cache (fit-time counterpart of the monitor's loop)."""
+    from taskmon.detectors.contract import FrameContext
+
+    cache.reset()
+    tracker = TimelineTracker(detector.task)
+    detector.reset()
+    start = float(trial.frame_times[0]) if trial.n_frames else 0.0
+    for observation in observations_from_trial(trial, with_frames=True):
+        cache.begin_frame(observation)
+        action = tracker.update(observation)
+        yield FrameContext(observation, action, cache, detector.task, start)
+        cache.end_frame()
