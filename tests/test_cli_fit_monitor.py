@@ -1,0 +1,79 @@
+"""`taskmon fit` then `taskmon monitor` end to end on a tiny dataset written to disk."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+from toy_monitoring import WeightDetector, installed, toy_task, toy_trial
+
+from taskmon.cli import main
+from taskmon.detectors import discovery
+from taskmon.report.model import Report
+from taskmon.trial.native import write_trial
+
+
+@pytest.fixture
+def dataset(tmp_path, monkeypatch):
+    monkeypatch.setattr(discovery, "installed_detectors", lambda: installed(WeightDetector))
+    task_file = tmp_path / "toy_carry.yaml"
+    task_file.write_text(yaml.safe_dump(toy_task().model_dump(mode="json", exclude_none=True)))
+    data = tmp_path / "data"
+    split = {"train": [], "val": [], "test": []}
+    for i in range(4):
+        write_trial(toy_trial(f"train_{i}", seed=i), data / f"train_{i}")
+        split["train"].append(f"train_{i}")
+    write_trial(toy_trial("train_drop", seed=20, drop_at=40), data / "train_drop")  # not for nominal learners
+    split["train"].append("train_drop")
+    for i in range(3):
+        write_trial(toy_trial(f"val_{i}", seed=10 + i), data / f"val_{i}")
+        split["val"].append(f"val_{i}")
+    write_trial(toy_trial("test_ok", seed=30), data / "test_ok")
+    write_trial(toy_trial("test_drop", seed=31, drop_at=45), data / "test_drop")
+    split["test"] = ["test_ok", "test_drop"]
+    (data / "split.json").write_text(json.dumps(split))
+    return tmp_path, task_file, data
+
+
+def test_fit_then_monitor_writes_valid_reports(dataset, capsys):
+    root, task_file, data = dataset
+    models = root / "models"
+    assert main(["fit", "--task", str(task_file), "--trials", str(data), "--out", str(models),
+                 "--target-fpr", "0", "--quiet"]) == 0
+    meta = json.loads((models / "models.json").read_text())
+    assert meta["format"] == "taskmon-models" and meta["task"] == "toy_carry"
+    assert meta["fit"]["nominal_train_trials"] == 4 and meta["fit"]["calibration_trials"] == 3
+    assert meta["fit"]["detectors"]["weight"]["trials"] == 4  # the drop trial is not nominal
+    assert meta["fit"]["seconds"]["weight"] >= 0
+    assert meta["fit"]["expected_durations_s"]["2"] == pytest.approx(3.0)
+    assert (models / "detectors" / "weight" / "tensors.safetensors").exists()
+
+    out = root / "reports"
+    code = main(["monitor", "--task", str(task_file), "--trial", str(data), "--split", "test",
+                 "--models", str(models), "--out", str(out)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "test_drop" in printed and "drop" in printed
+    ok = Report.model_validate(json.loads((out / "test_ok" / "report.json").read_text()))
+    drop = Report.model_validate(json.loads((out / "test_drop" / "report.json").read_text()))
+    assert ok.verdict == "nominal" and ok.ground_truth.outcome == 0
+    assert drop.verdict == "drop" and drop.failed_action == "carry" and drop.onset == pytest.approx(4.5)
+    assert drop.ground_truth.outcome_name == "drop"
+
+
+def test_monitor_refuses_models_of_another_folder(dataset, capsys):
+    root, task_file, data = dataset
+    (root / "junk").mkdir()
+    code = main(["monitor", "--task", str(task_file), "--trial", str(data / "test_ok"),
+                 "--models", str(root / "junk"), "--out", str(root / "o")])
+    assert code == 1
+    assert "not a models dir written by `taskmon fit`" in capsys.readouterr().err
+
+
+def test_fit_names_unknown_detectors(dataset, capsys):
+    root, task_file, data = dataset
+    code = main(["fit", "--task", str(task_file), "--trials", str(data), "--out", str(root / "m"),
+                 "--detectors", "nope", "--quiet"])
+    assert code == 1
+    assert "'nope' is not a detector of task 'toy_carry' (configured: weight)" in capsys.readouterr().err
