@@ -431,6 +431,8 @@ class OnlineRunner:
         self.seconds = {"features": 0.0, "network": 0.0}
         self._last_wrench = np.zeros(6)
         self._last_gripper = 0.0
+        self.last: dict[str, np.ndarray] = {}  # the latest step's output
+        self.frames = 0
 
     def reset(self) -> None:
         self.stream.reset()
@@ -439,6 +441,8 @@ class OnlineRunner:
         self._last_wrench = np.zeros(6)
         self._last_gripper = 0.0
         self.seconds = {"features": 0.0, "network": 0.0}
+        self.last = {}
+        self.frames = 0
 
     def video_vector(self, frame: np.ndarray | None) -> np.ndarray:
         model = self.model
@@ -472,4 +476,6 @@ class OnlineRunner:
         out = self.stream.step(video, w, g)
         self.seconds["features"] += t1 - t0
         self.seconds["network"] += time.perf_counter() - t1
+        self.last = out
+        self.frames += 1
         return out
