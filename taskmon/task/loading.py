@@ -72,17 +72,38 @@ class _Locator:
             prefer_key = False
 
 
-def _pydantic_problems(err: ValidationError, file: str, locate: _Locator, schema_name: str = "task") -> list[Problem]:
+def _user_loc(loc: Sequence[Any], data: Any) -> tuple[Any, ...]:
+    """The location of an error in the user's data, without pydantic's union member names ("BoxROI").
+
+    A capitalised part is dropped only where it is not a key the user wrote (``A: 1`` is a real key).
+    """
+    out: list[Any] = []
+    current = data
+    for part in loc:
+        if isinstance(current, dict) and part in current:
+            current = current[part]
+        elif isinstance(current, list) and isinstance(part, int) and 0 <= part < len(current):
+            current = current[part]
+        elif isinstance(part, str) and part[:1].isupper():
+            continue
+        else:
+            current = None
+        out.append(part)
+    return tuple(out)
+
+
+def _pydantic_problems(err: ValidationError, file: str, locate: _Locator, schema_name: str = "task",
+                       data: Any = None) -> list[Problem]:
     problems = []
     for item in err.errors(include_url=False):
-        # pydantic inserts union member names ("BoxROI") in the location; drop them.
-        loc = tuple(p for p in item["loc"] if not (isinstance(p, str) and p[:1].isupper()))
+        loc = _user_loc(item["loc"], data)
         kind = item["type"]
         message = item["msg"]
+        key = loc[-1] if loc else "?"
         if kind == "extra_forbidden":
-            message = f"unknown key '{loc[-1]}' (not part of the {schema_name} schema; check its spelling)"
+            message = f"unknown key '{key}' (not part of the {schema_name} schema; check its spelling)"
         elif kind == "missing":
-            message = f"required key '{loc[-1]}' is missing"
+            message = f"required key '{key}' is missing"
         elif "input" in item and kind not in ("missing",):
             shown = json.dumps(item["input"], default=str)
             if len(shown) > 60:
@@ -139,7 +160,7 @@ def parse_positioned(text: str, file: str, model: type[ModelT], error_type: type
     try:
         parsed = model.model_validate(data)
     except ValidationError as err:
-        raise error_type("", problems + _pydantic_problems(err, file, locate, schema_name)) from None
+        raise error_type("", problems + _pydantic_problems(err, file, locate, schema_name, data)) from None
     for path, message in (checks(parsed) if checks else []):
         at = locate(path)
         problems.append(Problem(message=message, file=file, line=at[0] if at else None,

@@ -44,7 +44,7 @@ def _load_npy(folder: Path, name: str, required: bool = False, allow_pickle: boo
         return None
     try:
         return np.load(path, allow_pickle=allow_pickle)
-    except (ValueError, OSError, EOFError) as exc:
+    except Exception as exc:  # a corrupt header or body fails in numpy's parser in many ways
         raise TrialError(f"{path}: not a readable .npy array ({exc})") from None
 
 
@@ -57,12 +57,21 @@ def _load_json(path: Path) -> object | None:
         raise TrialError(f"{path}: not valid JSON ({exc})") from None
 
 
+def _names(names: np.ndarray, path: Path) -> tuple[str, ...]:
+    if names.dtype.kind not in "US":
+        raise TrialError(f"{path}: expected an array of joint names (strings), got dtype {names.dtype}")
+    try:
+        return tuple(str(n) for n in names.reshape(-1))
+    except (SystemError, UnicodeError, ValueError):  # a corrupt file decodes to invalid code points
+        raise TrialError(f"{path}: joint names are not valid text") from None
+
+
 def check_times(times: np.ndarray, path: Path, strictly: bool = True) -> np.ndarray:
     times = np.asarray(times)
     if times.ndim != 1:
         raise TrialError(f"{path}: timestamps must be a 1-D array, got shape {times.shape}")
-    if not np.issubdtype(times.dtype, np.number):
-        raise TrialError(f"{path}: timestamps must be numbers, got dtype {times.dtype}")
+    if times.dtype.kind not in "iuf":
+        raise TrialError(f"{path}: timestamps must be real numbers, got dtype {times.dtype}")
     times = times.astype(np.float64)
     bad = np.flatnonzero(~np.isfinite(times))
     if len(bad):
@@ -79,8 +88,10 @@ def check_times(times: np.ndarray, path: Path, strictly: bool = True) -> np.ndar
 def check_values(values: np.ndarray, path: Path, rows: int, width: int | None = None,
                  allow_nan: bool = False) -> np.ndarray:
     values = np.asarray(values)
-    if not np.issubdtype(values.dtype, np.number) and values.dtype != bool:
-        raise TrialError(f"{path}: expected numbers, got dtype {values.dtype}")
+    if values.dtype.kind not in "iufb":
+        raise TrialError(f"{path}: expected real numbers, got dtype {values.dtype}")
+    if values.ndim == 0:
+        raise TrialError(f"{path}: expected {rows} rows, got a single value")
     if values.ndim == 1 and width is not None and width > 1:
         raise TrialError(f"{path}: expected shape ({rows}, {width}), got {values.shape}")
     if values.shape[0] != rows:
@@ -121,7 +132,7 @@ def read_trial(path: str | Path, allow_nan: bool = False) -> Trial:
         joint_ts = check_times(joint_ts, folder / "joint_state_ts.npy", strictly=False)
         if names is None:
             raise TrialError(f"{folder / 'joint_names.npy'}: required when joint_state_ts.npy is present")
-        joint_names = tuple(str(n) for n in names.reshape(-1))
+        joint_names = _names(names, folder / "joint_names.npy")
         for key, file in ((JOINT_POSITIONS, "joint_positions.npy"), (JOINT_VELOCITIES, "joint_velocities.npy"),
                           (JOINT_EFFORTS, "joint_efforts.npy")):
             arr = _load_npy(folder, file, required=key == JOINT_POSITIONS)
@@ -209,7 +220,10 @@ def _read_labels(folder: Path, n_frames: int) -> Labels:
             if outcome is not None and not isinstance(outcome, int):
                 raise TrialError(f"{path}: 'outcome' must be an integer, got {outcome!r}")
             anomalies = []
-            for i, rng in enumerate(data.get("anomalies", [])):
+            ranges = data.get("anomalies") or []
+            if not isinstance(ranges, list):
+                raise TrialError(f"{path}: 'anomalies' must be a list of [start_frame, end_frame]")
+            for i, rng in enumerate(ranges):
                 if (not isinstance(rng, (list, tuple)) or len(rng) != 2
                         or not all(isinstance(v, int) for v in rng) or rng[0] > rng[1]):
                     raise TrialError(f"{path}: anomalies[{i}] must be [start_frame, end_frame] with start <= end")
