@@ -193,11 +193,13 @@ def test_ros2_bag(tmp_path: Path) -> None:
             writer.write(wc, ns, store.serialize_cdr(wrench, "geometry_msgs/msg/WrenchStamped"))
             writer.write(ac, ns, store.serialize_cdr(T["std_msgs/msg/Int32"](data=i // 10), "std_msgs/msg/Int32"))
     mapping = parse_mapping("action: {topic: /skill, field: data}\nwrench: {topic: /ft, field: wrench}\n")
-    trial = import_bag(path, mapping).trial
+    result = import_bag(path, mapping)
+    trial = result.trial
+    assert result.time_origin == pytest.approx(5.0)
     assert trial.n_frames == 30 and abs(trial.fps - 50.0) < 0.5  # Int32 has no header: bag times
     assert [a for a, _, _ in trial.action_segments()] == [0, 1, 2]
     np.testing.assert_allclose(trial.streams["wrench"].values[:, 0], np.arange(30))
-    np.testing.assert_allclose(trial.streams["wrench"].times[0], 5.0)
+    np.testing.assert_allclose(trial.streams["wrench"].times[0], 0.0)  # relative to the first frame
 
 
 def test_generated_bag_errors(tmp_path: Path) -> None:

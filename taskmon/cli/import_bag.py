@@ -33,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
     trial.name = out.name
     write_trial(trial, out)
     (out / "source.json").write_text(json.dumps({"bag": str(Path(args.bag).resolve()), "mapping": str(args.mapping),
-                                                 "topics": result.topics, "notes": result.notes}, indent=1))
+                                                 "time_origin": result.time_origin, "topics": result.topics,
+                                                 "notes": result.notes}, indent=1))
     rate = f"{trial.fps:.1f} Hz" if trial.n_frames > 1 else "one frame"
     video = "with video" if trial.has_video else "without video"
     print(f"{out}: {trial.n_frames} frames at {rate} over {trial.duration:.1f} s, {video}; "

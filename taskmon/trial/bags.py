@@ -22,6 +22,8 @@ Decisions worth knowing:
   bags embed the latest wrench and joint state in every message) would
   otherwise inflate a stream's rate. The frame clock must be strictly
   increasing anyway.
+- Trial times are seconds from the first frame; the bag time of that frame
+  is kept as ``time_origin`` (``source.json`` of an imported trial).
 - The frame clock is the images' times; a bag without images (or
   ``clock: action``) ticks on the times of the action signal (or of the
   joints, or the wrench).
@@ -514,6 +516,7 @@ class ImportResult:
     trial: Trial
     topics: dict[str, str]
     notes: list[str]
+    time_origin: float = 0.0  # bag time (s) of the first frame; trial times are relative to it
 
 
 def import_bag(bag_path: str | Path, mapping: BagMapping, outcome: int | None = None,
@@ -618,11 +621,16 @@ def _import(bag: _Bag, mapping: BagMapping, outcome: int | None, task: str | Non
         per_frame = _fill_leading(resample_latest(np.asarray(series["action"].times)[o], values, frame_times))
         actions = np.rint(per_frame).astype(np.int64)
 
+    # Times start at the first frame: reports then read "12.3 s into the trial", not a Unix time.
+    origin = float(frame_times[0])
+    frame_times = frame_times - origin
+    for stream in streams.values():
+        stream.times = stream.times - origin
     labels = Labels(outcome=outcome)
     trial = Trial(name=bag.path.stem, frame_times=frame_times, frames=frames, streams=streams,
                   joint_names=joint_names, actions=actions, labels=labels, task=task or mapping.task,
                   robot=mapping.robot, path=bag.path)
-    return ImportResult(trial=trial, topics=topics, notes=notes)
+    return ImportResult(trial=trial, topics=topics, notes=notes, time_origin=origin)
 
 
 def _joint_streams(s: _Series, source: JointSource, mapping: BagMapping) -> tuple[tuple[str, ...], dict[str, Stream]]:
