@@ -336,8 +336,8 @@ def _resolve(obj: object, path: str | None, msgtype: str) -> object:
             kind = getattr(obj, "__msgtype__", type(obj).__name__)
             fields = _fields_of(obj)
             listed = ", ".join(fields) if fields else "none (it is a plain value)"
-            raise _FieldMissing(f"{msgtype}{'.' + done if done else ''} ({kind}) has no field '{name}'; "
-                                f"its fields are: {listed}")
+            where = f"{msgtype}.{done} ({kind})" if done else msgtype
+            raise _FieldMissing(f"{where} has no field '{name}'; its fields are: {listed}")
         obj = getattr(obj, name)
         done += ("." if done else "") + name
         if index is not None:
