@@ -186,3 +186,56 @@ def test_trial_reader_on_corrupt_files(template: Path, name: str, how: str, data
             assert str(folder) in str(err)  # the message names the file
     finally:
         shutil.rmtree(folder.parent)
+
+
+BOOKSHELF_FILES = ["annotation.json", "joint_names.npy", "joint_state_positions.npy", "camera_matrix.npy",
+                   "timestamps.npy", "rgb/frame_0001.jpg"]
+
+
+@pytest.fixture(scope="module")
+def bookshelf_template() -> Iterator[Path]:
+    import cv2
+
+    folder = Path(tempfile.mkdtemp(prefix="taskmon_fuzz_bs_")) / "b"
+    (folder / "rgb").mkdir(parents=True)
+    for i in range(4):
+        cv2.imwrite(str(folder / "rgb" / f"frame_{i:04d}.jpg"), np.full((8, 8, 3), 40 * i, dtype=np.uint8))
+    np.save(folder / "joint_names.npy", np.array(["a"]))
+    np.save(folder / "joint_state_positions.npy", np.zeros((4, 1)))
+    np.save(folder / "camera_matrix.npy", np.tile(np.eye(4), (4, 1, 1)))
+    np.save(folder / "timestamps.npy", np.arange(4) / 10.0)
+    (folder / "annotation.json").write_text('{"Anomalies": [[1, 2]]}')
+    yield folder
+    shutil.rmtree(folder.parent)
+
+
+@FUZZ
+@given(name=st.sampled_from(BOOKSHELF_FILES), how=st.sampled_from(["bytes", "array", "json", "delete"]),
+       data=st.data())
+def test_bookshelf_loader_on_corrupt_files(bookshelf_template: Path, name: str, how: str,
+                                           data: st.DataObject) -> None:
+    from taskmon.trial import load_trial
+
+    folder = Path(tempfile.mkdtemp(prefix="taskmon_fuzz_bs_case_")) / "b"
+    try:
+        shutil.copytree(bookshelf_template, folder)
+        path = folder / name
+        if how == "delete":
+            path.unlink()
+        elif how == "bytes":
+            original = path.read_bytes()
+            path.write_bytes(original[: data.draw(st.integers(0, len(original)))] + data.draw(st.binary(max_size=16)))
+        elif how == "array" and name.endswith(".npy"):
+            with open(path, "wb") as f:
+                np.save(f, data.draw(arrays), allow_pickle=False)
+        else:
+            path.write_text(json.dumps(data.draw(json_values)))
+        try:
+            trial = load_trial(folder)
+            for i in range(trial.n_frames):  # frames decode lazily: a broken image fails here
+                trial.frames[i]
+        except TrialError as err:
+            check_problems(err)
+            assert str(folder) in str(err)
+    finally:
+        shutil.rmtree(folder.parent)

@@ -28,7 +28,7 @@ import numpy as np
 
 from taskmon.errors import TrialError
 from taskmon.trial.layouts import Layout, register_layout
-from taskmon.trial.native import _load_json, _load_npy, check_times, check_values
+from taskmon.trial.native import _load_json, _load_npy, _names, check_times, check_values
 from taskmon.trial.trial import (
     JOINT_EFFORTS,
     JOINT_POSITIONS,
@@ -111,7 +111,7 @@ def load_bookshelf(path: str | Path) -> Trial:
     if positions is not None:
         if names is None:
             raise TrialError(f"{folder / 'joint_names.npy'}: required when joint_state_positions.npy is present")
-        joint_names = tuple(str(n) for n in np.asarray(names).reshape(-1))
+        joint_names = _names(np.asarray(names), folder / "joint_names.npy")
         for key, file in ((JOINT_POSITIONS, "joint_state_positions.npy"),
                           (JOINT_VELOCITIES, "joint_state_velocities.npy"),
                           (JOINT_EFFORTS, "joint_state_efforts.npy")):
