@@ -91,7 +91,9 @@ def timeline_svg(report: Report, trial: Trial | None, axis: _Axis) -> str:
     """Action bands (failed actions outlined in red, onset as a red line), ground truth and human actions."""
     colours = action_colours(report)
     rows: list[str] = []
-    y, band = 24, 34
+    n_onsets = sum(1 for a in report.actions if a.verdict != NOMINAL and _finite(a.onset))
+    y, band = 24 + 16 * max(n_onsets - 1, 0), 34
+    label_row = 0
     parts = [f'<text x="{LEFT - 8}" y="{y + band / 2 + 5}" class="label" text-anchor="end">robot actions</text>']
     for a in report.actions:
         x0, x1 = axis.x(a.start), axis.x(a.end)
@@ -108,8 +110,11 @@ def timeline_svg(report: Report, trial: Trial | None, axis: _Axis) -> str:
                          f'text-anchor="middle">{esc(a.name)}</text>')
         if failed and _finite(a.onset):
             xo = axis.x(a.onset)  # type: ignore[arg-type]
-            parts.append(f'<line x1="{xo:.1f}" y1="{y - 8}" x2="{xo:.1f}" y2="{y + band + 8}" stroke="{FAIL}" '
-                         f'stroke-width="3"/><text x="{xo + 4:.1f}" y="{y - 10}" class="onset">'
+            ly = y - 10 - 16 * label_row  # one row per onset label, so close onsets stay readable
+            label_row += 1
+            anchor, lx = ("end", xo - 4) if xo > WIDTH - 260 else ("start", xo + 4)
+            parts.append(f'<line x1="{xo:.1f}" y1="{ly + 2}" x2="{xo:.1f}" y2="{y + band + 8}" stroke="{FAIL}" '
+                         f'stroke-width="3"/><text x="{lx:.1f}" y="{ly}" class="onset" text-anchor="{anchor}">'
                          f'{esc(a.verdict)} at {a.onset - axis.t0:.2f} s</text>')
     rows.append("".join(parts))
     y += band + 14
@@ -134,10 +139,10 @@ def timeline_svg(report: Report, trial: Trial | None, axis: _Axis) -> str:
                              f'{esc(seg.label)}</text>')
         rows.append("".join(parts))
         y += 28
-    height = y + 24
+    height = y + 38
     return (f'<svg viewBox="0 0 {WIDTH} {height}" class="chart" role="img" aria-label="action timeline">'
             + "".join(rows) + axis.ticks(y + 2, y - 10) +
-            f'<text x="{WIDTH - RIGHT}" y="{height - 2}" class="tick" text-anchor="end">time since trial start (s)'
+            f'<text x="{WIDTH - RIGHT}" y="{height - 4}" class="tick" text-anchor="end">time since trial start (s)'
             '</text></svg>')
 
 
@@ -188,7 +193,7 @@ def scores_svg(report: Report, axis: _Axis) -> str:
                              'stroke-dasharray="2 3"/>')
         yt = y_of(1.0)
         parts.append(f'<line x1="{LEFT}" y1="{yt:.1f}" x2="{WIDTH - RIGHT}" y2="{yt:.1f}" class="threshold"/>'
-                     f'<text x="{WIDTH - RIGHT - 4}" y="{yt - 4:.1f}" class="thr" text-anchor="end">threshold</text>')
+                     f'<text x="{WIDTH - RIGHT - 4}" y="{yt - 5:.1f}" class="thr" text-anchor="end">threshold</text>')
         for points in _polyline(timeline.times, values, axis, y_of):
             parts.append(f'<polyline points="{points}" fill="none" stroke="{colour}" stroke-width="1.8"/>')
         label = "fused score" if name == "fused" else name
@@ -199,7 +204,9 @@ def scores_svg(report: Report, axis: _Axis) -> str:
                      f'<text x="{LEFT + 3}" y="{y0 + panel - 3}" class="small">0</text>')
     height = top + len(series) * (panel + gap) + 10
     parts.append(axis.ticks(height - 14, height - 14 - top))
-    return (f'<svg viewBox="0 0 {WIDTH} {height + 14}" class="chart" role="img" aria-label="score curves">'
+    parts.append(f'<text x="{WIDTH - RIGHT}" y="{height + 16}" class="tick" text-anchor="end">'
+                 "time since trial start (s)</text>")
+    return (f'<svg viewBox="0 0 {WIDTH} {height + 22}" class="chart" role="img" aria-label="score curves">'
             + "".join(parts) + "</svg>")
 
 
@@ -283,14 +290,26 @@ def explanation_html(report: Report, t0: float) -> str:
     return "".join(blocks)
 
 
+def _first_per_source(sentences: Sequence[str]) -> list[tuple[str, int]]:
+    """The first sentence per source ("expectation 'x'", ...) with how often it repeats, in order."""
+    groups: dict[str, list[str]] = {}
+    for sentence in sentences:
+        for part in sentence.split("; "):
+            key = part.split(":", 1)[0] if ":" in part[:80] else part
+            groups.setdefault(key, []).append(part)
+    return [(items[0], len(items)) for items in groups.values()]
+
+
 def _evidence_cell(a: ActionReport) -> str:
     items = []
     for d in a.detectors:
         if not (d.fired or d.degraded or d.evidence):
             continue
         state = "degraded" if d.degraded else ("fired" if d.fired else "quiet")
-        words = "<br/>".join(esc(e) for e in d.evidence[:3])
-        more = f" (+{len(d.evidence) - 3} more)" if len(d.evidence) > 3 else ""
+        first = _first_per_source(d.evidence)
+        words = "<br/>".join(esc(e) + (f" <span class='muted'>(and {n - 1} more frames)</span>" if n > 1 else "")
+                             for e, n in first[:4])
+        more = f" (+{len(first) - 4} more)" if len(first) > 4 else ""
         peak = f", peak {d.max_score:.2f}" if _finite(d.max_score) else ""
         items.append(f"<li><b>{esc(d.detector)}</b> <span class='{state}'>{state}</span>{peak}"
                      f"{'<br/>' + words + more if words else ''}</li>")
@@ -302,8 +321,8 @@ def actions_table(report: Report, t0: float) -> str:
     for a in report.actions:
         predicted = f" <span class='muted'>(predicted, {a.predicted.confidence:.0%})</span>" if a.predicted else ""
         rows.append(f"<tr class='{'failrow' if a.verdict != NOMINAL else ''}'><td>{esc(a.name)}{predicted}</td>"
-                    f"<td>{_seconds(a.start, t0)}</td><td>{_seconds(a.end, t0)}</td>"
-                    f"<td>{_verdict_badge(a.verdict)}</td><td>{_seconds(a.onset, t0)}</td>"
+                    f"<td class='t'>{_seconds(a.start, t0)}</td><td class='t'>{_seconds(a.end, t0)}</td>"
+                    f"<td>{_verdict_badge(a.verdict)}</td><td class='t'>{_seconds(a.onset, t0)}</td>"
                     f"<td>{a.confidence:.0%}</td><td>{_evidence_cell(a)}</td></tr>")
     return ("<table><thead><tr><th>action</th><th>start</th><th>end</th><th>verdict</th><th>onset</th>"
             "<th>confidence</th><th>evidence</th></tr></thead><tbody>" + "".join(rows) + "</tbody></table>")
@@ -350,7 +369,7 @@ h1{margin:0 0 4px 0;font-size:26px}h2{margin-top:32px;border-bottom:1px solid #d
 .grid{stroke:#e6e6e6}.panel{fill:#fafafa;stroke:#ddd}.boundary{stroke:#bbb;stroke-dasharray:3 3}
 .threshold{stroke:#d62828;stroke-width:1.2;stroke-dasharray:6 4}.thr{font-size:10px;fill:#d62828}
 table{border-collapse:collapse;width:100%;font-size:14px}th,td{border-bottom:1px solid #e5e5e5;padding:6px 8px;
- text-align:left;vertical-align:top}th{background:#f3f3f3}table.narrow{width:auto}
+ text-align:left;vertical-align:top}td.t{white-space:nowrap}th{background:#f3f3f3}table.narrow{width:auto}
 td ul{margin:0;padding-left:16px}.failrow{background:#fff5f5}.fired{color:#d62828;font-weight:600}
 .degraded{color:#9a6700}.quiet{color:#666}
 .frames{display:flex;flex-wrap:wrap;gap:10px}figure{margin:0;width:320px;font-size:12px}
@@ -407,6 +426,14 @@ def write_html(report: Report, trial: Trial | None, out_dir: str | Path) -> Path
     return path
 
 
+def _short(text: str, limit: int = 160) -> str:
+    """The first sentences of a summary, up to about ``limit`` characters (the report has the rest)."""
+    if len(text) <= limit:
+        return text
+    cut = text.rfind(". ", 0, limit)
+    return text[: cut + 1] if cut > 40 else text[: limit - 1].rstrip() + "…"
+
+
 def write_index(reports: Sequence[tuple[Report, str | Path]], out_dir: str | Path) -> Path:
     """Write ``out_dir/index.html``: one row per trial with its verdict, linking to each report."""
     out = Path(out_dir)
@@ -432,7 +459,7 @@ def write_index(reports: Sequence[tuple[Report, str | Path]], out_dir: str | Pat
                     f"<td><a href=\"{esc(Path(link).as_posix())}\">{esc(report.trial)}</a></td>"
                     f"<td>{esc(report.task)}</td><td>{_verdict_badge(report.verdict)}</td>"
                     f"<td>{esc(report.failed_action or '–')}</td><td>{onset}</td><td>{report.confidence:.0%}</td>"
-                    f"<td>{truth}</td><td>{esc(report.summary)}</td></tr>")
+                    f"<td>{truth}</td><td>{esc(_short(report.summary))}</td></tr>")
     agreement = f" · verdict agrees with the ground truth in {agree}/{known}" if known else ""
     body = (f"<h1>taskmon reports</h1><p class='meta'>{len(reports)} trials, {failed} with a failure{agreement}</p>"
             "<table><thead><tr><th>trial</th><th>task</th><th>verdict</th><th>failed action</th><th>onset</th>"
