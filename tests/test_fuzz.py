@@ -239,3 +239,41 @@ def test_bookshelf_loader_on_corrupt_files(bookshelf_template: Path, name: str, 
             assert str(folder) in str(err)
     finally:
         shutil.rmtree(folder.parent)
+
+
+@pytest.fixture(scope="module")
+def bag_bytes() -> bytes:
+    pytest.importorskip("rosbags")
+    from test_bags import write_ros1_bag
+
+    folder = Path(tempfile.mkdtemp(prefix="taskmon_fuzz_bag_"))
+    try:
+        write_ros1_bag(folder / "a.bag", n=20)
+        return (folder / "a.bag").read_bytes()
+    finally:
+        shutil.rmtree(folder)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_import_bag_on_corrupt_bags(bag_bytes: bytes, data: st.DataObject) -> None:
+    from test_bags import ROS1_MAPPING
+
+    from taskmon.errors import TaskmonError
+    from taskmon.trial.bags import import_bag
+
+    raw = bytearray(bag_bytes)
+    if data.draw(st.booleans()):
+        raw = raw[: data.draw(st.integers(0, len(raw)))]
+    else:
+        for _ in range(data.draw(st.integers(1, 8))):
+            raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(st.integers(0, 255))
+    folder = Path(tempfile.mkdtemp(prefix="taskmon_fuzz_bag_case_"))
+    try:
+        (folder / "c.bag").write_bytes(bytes(raw))
+        try:
+            import_bag(folder / "c.bag", parse_mapping(ROS1_MAPPING))
+        except TaskmonError as err:
+            check_problems(err)
+    finally:
+        shutil.rmtree(folder)
