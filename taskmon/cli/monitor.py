@@ -20,13 +20,14 @@ from typing import Any
 from taskmon.errors import TaskmonError
 from taskmon.monitor.models_dir import Models, load_models
 from taskmon.monitor.offline import monitor_trial
-from taskmon.report.model import Report
+from taskmon.report.model import Artifact, Report
 from taskmon.task import load_task
 from taskmon.task.model import TaskModel
 from taskmon.trial.layouts import find_trials, layout_of, load_trial
 from taskmon.trial.trial import Trial
 
 REPORT_FILE = "report.json"
+VIDEO_FILE = "annotated.mp4"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -85,7 +86,10 @@ def render(report: Report, trial: Trial, folder: Path, html: bool = True, video:
         write_video = _renderer("taskmon.report.video", "write_annotated_video")
         if write_video is not None:
             try:
-                write_video(report, trial, folder)
+                write_video(report, trial, folder / VIDEO_FILE)
+                report.artifacts = [a for a in report.artifacts if a.path != VIDEO_FILE]
+                report.artifacts.append(Artifact(kind="video", path=VIDEO_FILE,
+                                                 caption="annotated video (action, scores, verdict per frame)"))
             except Exception as exc:  # noqa: BLE001 - keep the JSON report whatever the renderer does
                 problems.append(f"{trial.name}: annotated video failed: {type(exc).__name__}: {exc}")
     if html:
@@ -133,7 +137,7 @@ def monitor_trials(task: TaskModel, models: Models, paths: Sequence[Path], out: 
         write_index = _renderer("taskmon.report.html", "write_index")
         if write_index is not None:
             try:
-                write_index([(m.report, m.folder) for m in done], out)
+                write_index([(m.report, f"{m.folder.name}/report.html") for m in done], out)
             except Exception as exc:  # noqa: BLE001
                 problems.append(f"index page failed: {type(exc).__name__}: {exc}")
     return done, problems

@@ -59,10 +59,14 @@ class DetectorTally:
             self.first_alarm, self.first_alarm_index = time, index
         if score.failure_mode and self.failure_mode is None:
             self.failure_mode = score.failure_mode
-        if score.evidence and score.evidence not in self.evidence and len(self.evidence) < MAX_EVIDENCE:
+        names = expectation_names(score.details)
+        new_names = [n for n in names if n not in self.expectations]
+        # one sentence per violated expectation: the first frame says it, later frames repeat it
+        worth_saying = bool(new_names) if names else score.evidence not in self.evidence
+        if score.evidence and worth_saying and len(self.evidence) < MAX_EVIDENCE:
             self.evidence.append(score.evidence)
-        for name in expectation_names(score.details):
-            if name not in self.expectations and len(self.expectations) < MAX_EXPECTATIONS:
+        for name in new_names:
+            if len(self.expectations) < MAX_EXPECTATIONS:
                 self.expectations.append(name)
 
     @property

@@ -380,7 +380,13 @@ class Monitor:
             tally.mark_degraded(name)
         if end_scores:
             tally.add_end_scores(fuse({n: s.normalised for n, s in end_scores.items()}, self.fusion), end_scores)
-        self._actions.append(tally.report())
+        report = tally.report()
+        earlier = next((a for a in self._actions if a.verdict != NOMINAL and a.verdict != UNKNOWN_FAILURE), None)
+        if report.verdict == UNKNOWN_FAILURE and earlier is not None:
+            report.explanation += (f" This may be a consequence of the earlier {earlier.verdict} during "
+                                   f"'{earlier.name}'" + (f" at {earlier.onset:.2f} s." if earlier.onset is not None
+                                                          else "."))
+        self._actions.append(report)
         if len(self._actions) > self.max_actions:
             oldest = next((i for i, a in enumerate(self._actions) if a.verdict == NOMINAL), 0)
             del self._actions[oldest]

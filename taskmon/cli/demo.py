@@ -1,0 +1,113 @@
+"""``taskmon demo``: simulate, fit, monitor and report in one command.
+
+Simulates a bundled task (nominal trials to learn from, a test set with
+injected failures), fits the task's detectors, monitors the test trials,
+writes the reports (JSON, HTML, annotated video, an index page) and prints
+a table of verdict against the simulator's ground truth. Sizes are small so
+the whole run takes a minute or two on a laptop's two cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from taskmon.detectors.discovery import build_detectors
+from taskmon.errors import PluginError, TaskmonError
+from taskmon.monitor.models_dir import load_models, prepare_models_dir, write_models
+from taskmon.task.model import TaskModel
+
+DEFAULT_TASK = "bookshelf_place"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser("demo", help="simulate a task, fit, monitor and write reports in one go",
+                       description="Simulate a bundled task (nominal training trials, test trials with "
+                                   "failures), fit its detectors, monitor the test trials and write the reports.")
+    p.add_argument("--out", type=Path, default=Path("taskmon_demo"), metavar="DIR",
+                   help="folder for the data, models and reports (default ./taskmon_demo)")
+    p.add_argument("--task", default=DEFAULT_TASK,
+                   help=f"bundled task with a simulator scenario (default {DEFAULT_TASK})")
+    p.add_argument("--trials", type=int, default=16, help="trials to simulate (default 16, half with failures)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", default="160x120", metavar="WxH", help="image size of the simulated camera")
+    p.add_argument("--no-video", action="store_true", help="skip the annotated videos (faster)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def observable_modes(task: TaskModel) -> set[str]:
+    """Failure modes whose signatures name a configured detector or one of the task's expectations."""
+    names = {s.instance_name for s in task.detectors}
+    if any(s.type == "expectations" for s in task.detectors):
+        names |= {e.name for a in task.actions for e in a.expectations}
+        names |= {"duration_too_long", "duration_too_short", "action_order"}
+    return {m.name for m in task.failure_modes if names.intersection(m.signatures)}
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise TaskmonError(f"--size must look like 160x120, got {text!r}") from None
+    return w, h
+
+
+def _step(message: str) -> None:
+    print(f"==> {message}", flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from taskmon.cli.fit import expected_durations, fit_detectors, select_trials
+    from taskmon.cli.monitor import monitor_trials, print_table
+    from taskmon.task import load_task
+    from taskmon.trial.layouts import find_trials
+
+    try:
+        from taskmon.simulator import simulate_dataset
+    except ModuleNotFoundError as exc:  # pragma: no cover - the simulator ships with taskmon
+        raise PluginError(f"the simulator is not available: {exc}") from None
+    started = time.perf_counter()
+    task = load_task(args.task)
+    if not task.detectors:
+        raise PluginError(f"task {task.task!r} configures no detectors; the demo has nothing to fit")
+    out: Path = args.out
+    data, models_dir, reports = out / "data", out / "models", out / "reports"
+    if (models_dir / "models.json").exists() or (data / "split.json").exists():
+        raise TaskmonError(f"{out}: holds an earlier demo; remove it or pass another --out")
+    prepare_models_dir(models_dir)
+
+    _step(f"simulating {args.trials} trials of {task.task} into {data}")
+    summary = simulate_dataset(task, args.trials, args.seed, data, size=_size(args.size), progress=not args.quiet)
+    outcomes = ", ".join(f"{k} {v}" for k, v in sorted(summary["outcomes"].items()))
+    print(f"    {summary['frames']} frames; outcomes: {outcomes}; split: {summary['split']}")
+
+    _step(f"fitting {', '.join(s.instance_name for s in task.detectors)}")
+    fit_data = select_trials(data)
+    detectors = build_detectors(task)
+    stats = fit_detectors(task, detectors, fit_data, target_fpr=0.01, quiet=args.quiet)
+    fit = {"trials_dir": str(data), "nominal_train_trials": len(fit_data.nominal_train),
+           "labelled_train_trials": len(fit_data.labelled_train), "calibration_trials": len(fit_data.calibration),
+           "target_fpr": 0.01, "seconds": {n: s["fit_s"] for n, s in stats.items()}, "detectors": stats,
+           "expected_durations_s": {str(k): v for k, v in expected_durations(task, fit_data.nominal_train).items()}}
+    write_models(models_dir, task, detectors, fit=fit)
+    models = load_models(models_dir, task)  # what `taskmon monitor` would load
+
+    test = find_trials(data, "test")
+    _step(f"monitoring {len(test)} test trials into {reports}")
+    done, problems = monitor_trials(task, models, test, reports, html=True, video=not args.no_video)
+    print_table(done, reports)
+    known = [m for m in done if m.report.ground_truth is not None and m.report.ground_truth.outcome is not None]
+    agree = [m for m in known if m.report.verdict == (m.report.ground_truth.outcome_name or "")]
+    seen = observable_modes(task) | {"nominal"}
+    visible = [m for m in known if (m.report.ground_truth.outcome_name or "") in seen]
+    print(f"verdict matches the simulator's ground truth in {len(agree)}/{len(known)} test trials; "
+          f"{sum(m in agree for m in visible)}/{len(visible)} of those whose failure the configured detectors "
+          f"can see ({', '.join(sorted(seen - {'nominal'})) or 'none'}) "
+          f"({time.perf_counter() - started:.0f} s in all)")
+    print(f"open {reports / 'index.html'} in a browser; per-trial JSON in {reports}/<trial>/report.json")
+    for problem in problems:
+        print(f"warning: {problem}", file=sys.stderr)
+    return 1 if problems else 0
