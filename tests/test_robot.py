@@ -66,7 +66,7 @@ def test_body_projection_contains_end_effector(robot: RobotModel) -> None:
     u, v = np.round(uv[0]).astype(int)
     assert z[0] > 0 and 0 <= u < W and 0 <= v < H
     assert proj.mask[v, u]
-    assert robot.geometries[proj.link_ids[v, u]].link.startswith("gripper")
+    assert robot.geometries[proj.link_ids[v, u]].link.startswith(("gripper", "arm_wrist"))  # the wrist may hide the tips
     assert np.array_equal(body_mask(robot, q, cam, K, W, H) > 0, proj.mask)
     depths = [p.depth for p in proj.polygons]
     assert depths == sorted(depths, reverse=True)  # painter's order: far to near

@@ -32,7 +32,7 @@ import numpy as np
 from taskmon.errors import TaskmonError
 
 BUNDLED_DIR = Path(__file__).resolve().parent / "urdf"
-CYLINDER_SEGMENTS = 16
+CYLINDER_SEGMENTS = 12
 
 
 @dataclass
@@ -225,6 +225,18 @@ class RobotModel:
 
     def has_frame(self, name: str) -> bool:
         return bool(self.model.existFrame(name))
+
+    def frame_id(self, name: str) -> int:
+        """Pinocchio id of a frame (link or joint name); TaskmonError listing the frames if absent."""
+        return self._frame_id(name)
+
+    def forward(self, q: np.ndarray) -> None:
+        """Run forward kinematics once; then read several frames with :meth:`placement`."""
+        self._forward(q)
+
+    def placement(self, frame_id: int) -> np.ndarray:
+        """4x4 pose of a frame after the last :meth:`forward` call."""
+        return np.array(self.data.oMf[frame_id].homogeneous)
 
     # -- configurations ---------------------------------------------------------------
     @property

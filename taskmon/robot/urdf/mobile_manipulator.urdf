@@ -79,24 +79,24 @@
     <limit lower="-1.8" upper="1.8" effort="50" velocity="1.0"/>
   </joint>
   <link name="arm_upper_link">
-    <visual><origin xyz="0.15 0 0" rpy="0 1.5707963267948966 0"/><geometry><cylinder radius="0.042" length="0.30"/></geometry><material name="arm_white"/></visual>
-    <collision><origin xyz="0.15 0 0" rpy="0 1.5707963267948966 0"/><geometry><cylinder radius="0.042" length="0.30"/></geometry></collision>
+    <visual><origin xyz="0.17 0 0" rpy="0 1.5707963267948966 0"/><geometry><cylinder radius="0.042" length="0.34"/></geometry><material name="arm_white"/></visual>
+    <collision><origin xyz="0.17 0 0" rpy="0 1.5707963267948966 0"/><geometry><cylinder radius="0.042" length="0.34"/></geometry></collision>
   </link>
 
   <joint name="arm_elbow_joint" type="revolute">
     <parent link="arm_upper_link"/><child link="arm_forearm_link"/>
-    <origin xyz="0.30 0 0"/><axis xyz="0 1 0"/>
+    <origin xyz="0.34 0 0"/><axis xyz="0 1 0"/>
     <limit lower="-2.6" upper="2.6" effort="30" velocity="1.2"/>
   </joint>
   <link name="arm_forearm_link">
     <visual><origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/><geometry><cylinder radius="0.045" length="0.10"/></geometry><material name="joint_blue"/></visual>
-    <visual><origin xyz="0.11 0 0" rpy="0 1.5707963267948966 0"/><geometry><cylinder radius="0.036" length="0.22"/></geometry><material name="arm_white"/></visual>
-    <collision><origin xyz="0.11 0 0" rpy="0 1.5707963267948966 0"/><geometry><cylinder radius="0.036" length="0.22"/></geometry></collision>
+    <visual><origin xyz="0.13 0 0" rpy="0 1.5707963267948966 0"/><geometry><cylinder radius="0.036" length="0.26"/></geometry><material name="arm_white"/></visual>
+    <collision><origin xyz="0.13 0 0" rpy="0 1.5707963267948966 0"/><geometry><cylinder radius="0.036" length="0.26"/></geometry></collision>
   </link>
 
   <joint name="arm_forearm_roll_joint" type="revolute">
     <parent link="arm_forearm_link"/><child link="arm_forearm_roll_link"/>
-    <origin xyz="0.22 0 0"/><axis xyz="1 0 0"/>
+    <origin xyz="0.26 0 0"/><axis xyz="1 0 0"/>
     <limit lower="-3.0" upper="3.0" effort="10" velocity="1.5"/>
   </joint>
   <link name="arm_forearm_roll_link">

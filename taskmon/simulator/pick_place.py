@@ -1,0 +1,4 @@
+FAILURES = ()
+
+def plan(*a):
+    raise NotImplementedError

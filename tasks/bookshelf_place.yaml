@@ -1,0 +1,140 @@
+# yaml-language-server: $schema=../taskmon/schemas/task.schema.json
+schema_version: 1
+task: bookshelf_place
+description: >
+  The robot stands in front of a bookshelf holding a book, moves it to a gap on the middle board
+  (lifting its torso and tilting its head, so the head camera moves), pushes it in, releases it and
+  pulls its arm back.
+source: >
+  Thesis chapter 4 (the Bookshelf dataset, section 4.2 and Appendix A): a Toyota HSR places a book on a
+  shelf; anomalies are books falling off the shelf, books on the shelf disturbed, camera occlusions and
+  external disturbances of the robot. Simulated by `taskmon simulate --task bookshelf_place`.
+robot:
+  name: mobile_manipulator
+  urdf: bundled:mobile_manipulator
+  base_frame: base_link
+  end_effector_frame: end_effector
+  gripper_thresholds: [0.006, 0.035]
+  camera:
+    frame: head_camera_optical
+    width: 320
+    height: 240
+    intrinsics: {fx: 240.0, fy: 240.0, cx: 159.5, cy: 119.5}
+    fps: 30
+modalities: [video, joints, wrench, gripper]
+actions:
+  - id: 0
+    name: approach
+    description: Move the held book from the body to just in front of the gap on the shelf.
+    duration: {min: 1.2, max: 3.0}
+    rois:
+      - {name: book, objects: [book, end_effector], axis: xy, margin: 12}
+      - {name: shelf, box: [0, 0, 320, 110]}
+    motions:
+      camera: moving
+      scene:
+        - {roi: shelf, expected: none}
+    expectations:
+      - name: holding_book_force
+        signal: wrench.fz
+        above: 1.8
+        after_s: 0.2
+        description: The book's weight hangs on the wrist while it is carried.
+      - name: holding_book_gripper
+        signal: gripper
+        above: -0.25
+        below: 0.25
+        description: The gripper is partially closed (on the book), neither open nor fully closed.
+  - id: 1
+    name: place
+    description: Push the book into the gap and set it down on the board.
+    duration: {min: 0.6, max: 1.6}
+    rois:
+      - {name: book, objects: [book, end_effector], axis: xy, margin: 12}
+      - {name: neighbours, objects: [book], axis: x, margin: 40}
+    motions:
+      camera: static
+      scene:
+        - {roi: neighbours, expected: none}
+    expectations:
+      - name: placing_gripper
+        signal: gripper
+        above: -0.25
+        below: 0.25
+        description: The book stays in the gripper until it is released.
+      - name: lateral_contact
+        signal: wrench.fy
+        above: -2.5
+        below: 2.5
+        description: No sideways force on the book (it slides into the gap without pushing other books).
+  - id: 2
+    name: release
+    description: Open the gripper, leaving the book on the board.
+    duration: {min: 0.3, max: 1.0}
+    rois:
+      - {name: book, objects: [book], axis: xy, margin: 12}
+    motions:
+      camera: static
+      scene:
+        - {roi: book, expected: none}
+    expectations:
+      - name: gripper_opens
+        signal: gripper
+        below: -0.25
+        when: eventually
+        within_s: 1.0
+        description: The gripper opens.
+  - id: 3
+    name: retract
+    description: Pull the arm back out of the shelf and tuck it in; the torso goes down.
+    duration: {min: 1.0, max: 2.5}
+    rois:
+      - {name: book, objects: [book], axis: xy, margin: 12}
+      - {name: shelf, box: [0, 0, 320, 110]}
+    motions:
+      camera: moving
+      scene:
+        - {roi: book, expected: none}
+    expectations:
+      - name: book_left_on_shelf
+        signal: wrench.fz
+        below: 1.8
+        when: at_end
+        description: Nothing hangs on the wrist any more once the arm is back.
+action_graph:
+  start: [approach]
+  end: [retract]
+failure_modes:
+  - name: book_falls
+    class_id: 1
+    actions: [release, retract]
+    description: The book was left too close to the edge of the board, tipped over and fell off the shelf.
+    recovery: Pick the book up and place it again, pushed deeper into the gap.
+    signatures: [flow_prediction, motion_expectation]
+  - name: books_disturbed
+    class_id: 2
+    actions: [place]
+    description: The gap was too narrow; pushing the book in knocked the neighbouring books over.
+    recovery: Straighten the neighbouring books; widen the gap or choose another one before placing.
+    signatures: [lateral_contact, flow_prediction, motion_expectation]
+  - name: book_dropped
+    class_id: 3
+    actions: [approach]
+    description: The book slipped out of the gripper while the arm was moving towards the shelf.
+    recovery: Stop, find the book on the floor and grasp it again with a firmer grip.
+    signatures: [holding_book_force, holding_book_gripper, placing_gripper]
+  - name: external_push
+    class_id: 4
+    actions: [approach, place]
+    description: Something bumped into the robot; the arm and the head deviated from the commanded motion.
+    recovery: Check the surroundings for people or obstacles, then resume from the approach.
+    signatures: [body_residual, camera_residual]
+  - name: camera_occluded
+    class_id: 5
+    actions: [approach, place, release, retract]
+    description: Something covered the head camera, so the robot could not see the shelf.
+    recovery: Pause until the view is clear, then check that the book is in place.
+    signatures: [camera_residual, flow_prediction]
+detectors:
+  - type: expectations
+fusion: {strategy: max}
