@@ -151,6 +151,7 @@ def test_armbench_video_as_a_trial_and_find_trials(tmp_path: Path) -> None:
     trial = load_trial(video)
     assert trial.labels.outcome == 1 and trial.actions is not None
     assert [p.name for p in find_trials(root / "videos")] == ["a1.mp4", "a2.mp4", "a3.mp4"]
+    assert find_trials(root) == find_trials(root / "videos")  # the dataset root lists its videos
 
 
 def test_armbench_without_segments(tmp_path: Path) -> None:

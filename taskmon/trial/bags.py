@@ -416,7 +416,7 @@ def _image(obj: object, msgtype: str) -> np.ndarray:
             img = img[:, :, 2::-1] if channels == 4 else img[:, :, ::-1]
         return np.ascontiguousarray(img[:, :, :3])
     if hasattr(obj, "format"):
-        decoded = cv2.imdecode(data, cv2.IMREAD_COLOR) if len(data) else None  # type: ignore[attr-defined]
+        decoded = cv2.imdecode(data, cv2.IMREAD_COLOR) if len(data) else None
         if decoded is None:
             raise _FieldMissing(f"{msgtype}: cannot decode the compressed image ({obj.format})")
         return cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)

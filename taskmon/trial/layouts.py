@@ -95,6 +95,8 @@ def find_trials(folder: str | Path, split: str | None = None) -> list[Path]:
                              f"{', '.join(p.name for p in missing[:5])}")
         return paths
     found = sorted(p for p in folder.iterdir() if layout_of(p) is not None)
+    if not found and (folder / "videos").is_dir():  # a dataset root such as ARMBench's: videos/<id>.mp4
+        found = sorted(p for p in (folder / "videos").iterdir() if layout_of(p) is not None)
     if not found:
         raise TrialError(f"{folder}: contains no trials in a known layout")
     return found

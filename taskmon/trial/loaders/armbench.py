@@ -12,7 +12,7 @@
 
 A trial is one video: its path is ``root/videos/<id>.mp4``, so
 :func:`~taskmon.trial.load_trial` takes a single video and
-:func:`~taskmon.trial.find_trials` lists ``root/videos``; :func:`load_armbench`
+:func:`~taskmon.trial.find_trials` lists ``root/videos`` (given ``root`` or ``root/videos``); :func:`load_armbench`
 loads every trial of a root (optionally only some ids). Action ids are the
 armbench_pick_place task's. The label maps to the outcome by
 :data:`OUTCOMES` (0 nominal); frames are ``1 / fps`` apart, fps from the
