@@ -244,3 +244,20 @@ def test_a_raising_detector_or_observation_source_does_not_break_the_tree():
     statuses = run_tree(root, clock, 30)
     assert statuses[-1] == Status.SUCCESS and recovery.status == Status.INVALID
     assert guard.errors > 0 and "camera unplugged" in guard.feedback_message
+
+
+def test_example_tree_replays_a_simulated_drop_and_takes_the_recovery_branch():
+    pytest.importorskip("taskmon.simulator")
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "bt_recovery.py"
+    spec = importlib.util.spec_from_file_location("bt_recovery_example", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    result = example.run("bookshelf_place", "book_dropped", seed=3, verbose=False)
+    assert result["recovered"] and result["status"] == Status.SUCCESS
+    assert result["failure"].verdict == "book_dropped"
+    # the tree stopped the task: the later actions never started, the failing one was interrupted
+    assert [r.action.name for r in result["finished"]] == ["approach"]
+    assert result["finished"][0].status == "INTERRUPTED"
