@@ -259,3 +259,47 @@ def test_missing_stream_is_no_opinion_and_unknown_signal_is_an_error():
     assert all(s.value == 0.0 for _, _, s in frames)
     with pytest.raises(TaskModelError):
         signal_reader("pressure")
+
+
+def test_end_of_action_checks_reach_the_monitors_report():
+    from taskmon.monitor.offline import monitor_trial
+
+    task = make_task()
+    trial = make_trial([(1, 20), (2, 6), (3, 40), (4, 10)])  # grasp lasts 0.6 s, min 1.0 s
+    report = monitor_trial(task, [ExpectationDetector(task)], trial)
+    grasp = next(a for a in report.actions if a.name == "grasp")
+    assert grasp.verdict != "nominal"
+    words = " ".join(e for d in grasp.detectors for e in d.evidence)
+    assert "lasted 0.60 s, expected at least 1.00 s (margin -0.40 s)" in words
+    assert all(a.verdict == "nominal" for a in report.actions if a.name != "grasp")
+
+
+def test_drop_in_a_simulated_trial_is_flagged_at_the_first_frame_the_force_falls():
+    simulator = pytest.importorskip("taskmon.simulator")
+    from taskmon.task import load_task
+
+    task = load_task("bookshelf_place")
+    trial = simulator.simulate_trial(task, rng=3, failure="book_dropped", keep_frames=False)
+    detector = ExpectationDetector(task)
+    frames, _ = run(detector, trial)
+    rule = next(e for a in task.actions for e in a.expectations if e.name == "holding_book_force")
+    action = next(a for a in task.actions if rule in a.expectations)
+    fz = trial.per_frame(WRENCH)[:, 2] - (trial.per_frame(WRENCH)[0, 2] if rule.tare else 0.0)
+    segments = [(a, s, e) for a, s, e in trial.action_segments() if a == action.id]
+    expected = None
+    for _, s, e in segments:
+        start = trial.frame_times[s]
+        for i in range(s, e + 1):
+            if trial.frame_times[i] - start >= rule.after_s - 1e-9 and fz[i] < rule.above:
+                expected = i
+                break
+        if expected is not None:
+            break
+    assert expected is not None, "the simulated drop must show in the wrench"
+    t, name, score = first_violation(frames, "holding_book_force")
+    assert t == pytest.approx(trial.frame_times[expected]) and name == action.name
+    item = next(i for i in score.details["items"] if i["expectation"] == "holding_book_force")
+    assert item["margin"] == pytest.approx(fz[expected] - rule.above)
+    nominal = simulator.simulate_trial(task, rng=3, failure=None, keep_frames=False)
+    frames, ends = run(ExpectationDetector(task), nominal)
+    assert all(s.value == 0.0 for _, _, s in frames) and all(s.value == 0.0 for _, s in ends)

@@ -142,6 +142,8 @@ class ExpectationChecker:
         self._trial_start: float | None = None
         self._tare: dict[str, np.ndarray] = {}
         self._ended: list[tuple[_Run, float]] = []  # runs whose end checks wait for action_ended
+        self._last_time: float | None = None
+        self._frame_period = 0.0  # latest interval between frames: an action lasts until the next frame
 
     # -- per frame ---------------------------------------------------------------------
     def frame(self, observation: Observation, action: ActionState,
@@ -150,6 +152,9 @@ class ExpectationChecker:
         if self._trial_start is None:
             self._trial_start = observation.time if trial_start is None else trial_start
         self._update_tare(observation)
+        if self._last_time is not None and observation.time > self._last_time:
+            self._frame_period = observation.time - self._last_time
+        self._last_time = observation.time
         run = self._follow(observation, action)
         if run is None:
             return []
@@ -264,10 +269,13 @@ class ExpectationChecker:
         """
         if self._ended:
             run, next_start = self._ended.pop(0)
-            end = next_start if end_time is None else max(end_time, run.last_time)
+            end = next_start
         elif self._run is not None and not self._run.finished:
             run = self._run
-            end = run.last_time if end_time is None else max(end_time, run.last_time)
+            # called with the action's last frame (the next one not seen yet): the action lasts until
+            # the next frame, one frame period later; called with the next action's first frame: its time
+            end = end_time if end_time is not None and end_time > run.last_time + _EPS \
+                else run.last_time + self._frame_period
         else:
             return []
         return self._finish(run, end)
@@ -277,7 +285,7 @@ class ExpectationChecker:
         run = self._run
         if run is None or run.finished:
             return []
-        return self._finish(run, run.last_time)
+        return self._finish(run, run.last_time + self._frame_period)
 
     def _finish(self, run: _Run, end: float) -> list[Violation]:
         run.finished = True
