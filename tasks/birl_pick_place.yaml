@@ -157,5 +157,13 @@ failure_modes:
 
 detectors:
   - type: expectations
+  - type: hmm
+    config:
+      # Only the high-passed wrench: impacts are transients, while force levels, torque offsets and the
+      # gripper's closing time differ between recording days (docs/hmm.md shows the numbers).
+      signals: [wrench_hp]
+      n_states: 5
+      margin: 1.0          # thresholds allow twice the held-out nominal spread (cross-day allowance)
+      actions: [approach, grasp, lift, carry, place]   # idle is not part of the task's failure modes
 fusion:
   strategy: max
