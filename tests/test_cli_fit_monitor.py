@@ -77,3 +77,45 @@ def test_fit_names_unknown_detectors(dataset, capsys):
                  "--detectors", "nope", "--quiet"])
     assert code == 1
     assert "'nope' is not a detector of task 'toy_carry' (configured: weight)" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_demo_runs_end_to_end_and_finds_what_the_expectations_can_see(tmp_path, capsys):
+    pytest.importorskip("taskmon.simulator")
+    out = tmp_path / "demo"
+    code = main(["demo", "--out", str(out), "--trials", "6", "--seed", "1", "--size", "64x48", "--no-video",
+                 "--quiet"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "verdict matches the simulator's ground truth" in printed
+    reports = sorted((out / "reports").glob("*/report.json"))
+    assert reports and (out / "reports" / "index.html").exists()
+    for path in reports:
+        report = Report.model_validate(json.loads(path.read_text()))
+        assert (path.parent / "report.html").exists()
+        truth = report.ground_truth.outcome_name
+        if truth in ("nominal", "book_dropped", "books_disturbed"):  # seen through wrench and gripper
+            assert report.verdict == truth, (path, report.summary)
+
+
+@pytest.mark.real
+def test_monitor_gives_a_per_action_report_for_real_birl_bags(real_fixtures, tmp_path):
+    bags = sorted((real_fixtures / "birl_baxter_pick_place").glob("*/*.bag"))
+    if not bags:
+        pytest.skip("no BIRL bags in the real fixtures")
+    chosen = [b for b in bags if "anomalous" in b.parts][:1] + [b for b in bags if "nominal" in b.parts][:3]
+    trials = tmp_path / "trials"
+    for bag in chosen:
+        outcome = "1" if "anomalous" in bag.parts else "0"
+        assert main(["import-bag", str(bag), "--mapping", "birl_baxter", "--out", str(trials / bag.stem),
+                     "--outcome", outcome, "--task", "birl_pick_place"]) == 0
+    assert main(["fit", "--task", "birl_pick_place", "--trials", str(trials), "--out", str(tmp_path / "m"),
+                 "--quiet"]) == 0
+    assert main(["monitor", "--task", "birl_pick_place", "--trial", str(trials), "--models", str(tmp_path / "m"),
+                 "--out", str(tmp_path / "r"), "--no-html"]) == 0
+    for bag in chosen:
+        report = Report.model_validate(json.loads((tmp_path / "r" / bag.stem / "report.json").read_text()))
+        names = [a.name for a in report.actions]
+        assert {"approach", "grasp", "place"} <= set(names), names
+        assert all(a.end >= a.start for a in report.actions)
+        assert report.health.frames > 100 and not report.health.degraded

@@ -224,3 +224,23 @@ def test_memory_stays_bounded_over_a_long_stream():
     assert max(v for v in report_large.scores.fused if v is not None) == pytest.approx(
         max(v for v in report_small.scores.fused if v is not None), rel=0.2)
     assert not math.isnan(report_large.confidence)
+
+
+@pytest.mark.parametrize(("failure", "seed", "action"), [
+    ("book_dropped", 1, "approach"), ("book_dropped", 2, "approach"),
+    ("books_disturbed", 1, "place"), (None, 2, None)])
+def test_expectations_through_the_monitor_find_simulated_failures_at_their_onset(failure, seed, action):
+    simulator = pytest.importorskip("taskmon.simulator")
+    from taskmon.detectors.discovery import build_detectors
+    from taskmon.task import load_task
+
+    task = load_task("bookshelf_place")
+    trial = simulator.simulate_trial(task, seed, failure=failure, size=(32, 24), keep_frames=False)
+    report = monitor_trial(task, build_detectors(task), trial)
+    assert report.verdict == (failure or "nominal")
+    assert report.failed_action == action
+    if failure is not None:
+        start, _ = trial.labels.anomalies[0]
+        assert trial.frame_times[start] <= report.onset <= trial.frame_times[start] + 0.2
+        failed = next(a for a in report.actions if a.name == action)
+        assert failed.contributing == ["expectations"] and failed.recovery

@@ -93,7 +93,9 @@ class ActionTally:
                  detector_types: dict[str, str], min_duration_s: float) -> None:
         self.task = task
         self.state = state
-        self.start, self.start_frame = time, index
+        # the tracker's start (a behaviour tree knows when the scope opened, maybe before this frame)
+        start = state.start_time if math.isfinite(state.start_time) and state.start_time <= time else time
+        self.start, self.start_frame = start, index
         self.end, self.end_frame = time, index
         self.detectors = {name: DetectorTally(name, kind) for name, kind in detector_types.items()}
         self.persistence = Persistence(min_duration_s)
