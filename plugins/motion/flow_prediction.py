@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from typing import Any, ClassVar
 
 import numpy as np
@@ -37,6 +38,19 @@ from .motion_expectation import _contexts
 from .punet import SMALL, THESIS, ProbabilisticUNet, PUNetConfig
 
 
+@contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """Run a small network on ``n`` threads (more only spin against the other pipeline stages), then restore."""
+    before = torch.get_num_threads()
+    if n > 0 and n != before:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if n > 0 and n != before:
+            torch.set_num_threads(before)
+
+
 class FlowPredictionDetector(Detector):
     name: ClassVar[str] = "flow_prediction"
     version: ClassVar[str] = "1"
@@ -47,7 +61,8 @@ class FlowPredictionDetector(Detector):
     @classmethod
     def default_config(cls) -> dict[str, Any]:
         return {"model": "punet", "variant": "masked", "preset": "small", "A": 5, "B": 4, "M": 1,
-                "size": 64, "seed": 0, "max_train_pairs": 20000, "network": {}}
+                "size": 64, "seed": 0, "max_train_pairs": 20000, "network": {},
+                "threads": 1}
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:
@@ -145,7 +160,7 @@ class FlowPredictionDetector(Detector):
                 optimiser.zero_grad()
                 loss.backward()
                 optimiser.step()
-                total += float(loss)
+                total += float(loss.detach())
                 batches += 1
             schedule.step()
             self.train_losses.append(total / max(batches, 1))
@@ -162,7 +177,8 @@ class FlowPredictionDetector(Detector):
         if self.config["model"] == "copy" or self.net is None:
             return np.array([[float(np.mean((current - p) ** 2))] for p in pasts])
         past = torch.from_numpy(np.stack(pasts).astype(np.float32))
-        pred = self.net.predict(past, self.noise[:max(self.M, 1)]).numpy()
+        with _torch_threads(int(self.config["threads"])):
+            pred = self.net.predict(past, self.noise[:max(self.M, 1)]).numpy()
         return np.mean((pred - current[None, None]) ** 2, axis=(2, 3, 4))
 
     def score_frame(self, context: FrameContext) -> Score | None:

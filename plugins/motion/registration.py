@@ -19,6 +19,7 @@ onto frame t, both ignoring the robot's own body (masked out first):
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -26,35 +27,46 @@ import numpy as np
 from .similarity import Similarity, fit_similarity_ransac
 
 
-def phase_correlate(a: np.ndarray, b: np.ndarray) -> tuple[tuple[float, float], float]:
-    """Shift s with b(x) ~ a(x - s), sub-pixel, and the peak's strength (about 1 for a clean match).
+@lru_cache(maxsize=16)
+def _low_pass(h: int, w: int, sigma: float) -> tuple[np.ndarray, float]:
+    """Gaussian gain on the rfft2 grid, and its mean over the full spectrum (the peak of a perfect match)."""
+    fy = np.fft.fftfreq(h)[:, None]
+    gain = np.exp(-(np.fft.rfftfreq(w)[None, :] ** 2 + fy ** 2) / (2 * sigma ** 2))
+    full = float(np.exp(-(np.fft.fftfreq(w)[None, :] ** 2 + fy ** 2) / (2 * sigma ** 2)).mean())
+    return gain, full
+
+
+def phase_correlate(a: np.ndarray, b: np.ndarray, sigma: float = 0.15) -> tuple[tuple[float, float], float]:
+    """Shift s with b(x) ~ a(x - s), sub-pixel, and the match strength (1 for identical content).
 
     Our own rather than ``cv2.phaseCorrelate``, whose estimate carries a
     half-pixel bias on some frame sizes in the OpenCV build we use. The
-    sub-pixel step uses the closed form for the sinc-shaped peak of phase
-    correlation (Foroosh et al. 2002) along each axis.
+    whitened cross-power spectrum is low-passed with a Gaussian (``sigma``
+    in cycles per pixel): interpolation and noise corrupt the phase of the
+    highest frequencies, and the filter makes the peak a Gaussian whose
+    centre a parabola through the log of three samples finds without the
+    bias of fitting a sinc (about 0.01 px instead of 0.1 px).
     """
+    h, w = a.shape
     spectrum = np.fft.rfft2(b) * np.conj(np.fft.rfft2(a))
     spectrum /= np.abs(spectrum) + 1e-9
-    r = np.fft.irfft2(spectrum, s=a.shape)
-    h, w = r.shape
+    gain, full_gain = _low_pass(h, w, sigma)
+    r = np.fft.irfft2(spectrum * gain, s=a.shape)
     iy, ix = np.unravel_index(int(np.argmax(r)), r.shape)
     r0 = float(r[iy, ix])
 
     def offset(minus: float, plus: float) -> float:
-        if plus >= minus:
-            return plus / (plus + r0) if plus > 0 else 0.0
-        return -minus / (minus + r0) if minus > 0 else 0.0
+        lm, l0, lp = (np.log(max(v, 1e-12)) for v in (minus, r0, plus))
+        denom = lm - 2 * l0 + lp
+        return float(np.clip(0.5 * (lm - lp) / denom, -0.5, 0.5)) if denom < 0 else 0.0
 
-    left, right = float(r[iy, (ix - 1) % w]), float(r[iy, (ix + 1) % w])
-    up, down = float(r[(iy - 1) % h, ix]), float(r[(iy + 1) % h, ix])
-    sx, sy = ix + offset(left, right), iy + offset(up, down)
+    sx = ix + offset(float(r[iy, (ix - 1) % w]), float(r[iy, (ix + 1) % w]))
+    sy = iy + offset(float(r[(iy - 1) % h, ix]), float(r[(iy + 1) % h, ix]))
     if sx > w / 2:
         sx -= w
     if sy > h / 2:
         sy -= h
-    strength = r0 + max(left, right, 0.0) + max(up, down, 0.0)
-    return (float(sx), float(sy)), float(min(1.0, strength))
+    return (float(sx), float(sy)), float(r0 / full_gain)
 
 
 def _fill_masked(image: np.ndarray, mask: np.ndarray | None) -> np.ndarray:

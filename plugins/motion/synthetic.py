@@ -92,7 +92,7 @@ def synthetic_trial(task: TaskModel, n_frames: int = 90, seed: int = 0, events: 
     names = model.joint_names
     values = np.zeros((n_frames, len(names)))
     idx = {n: i for i, n in enumerate(names)}
-    values[:, idx["head_pan_joint"]] = 0.08 * np.sin(0.8 * t + phase)
+    values[:, idx["head_pan_joint"]] = 0.2 * np.sin(1.2 * t + phase)
     values[:, idx["head_tilt_joint"]] = 0.25 + 0.04 * np.sin(0.5 * t)
     values[:, idx["arm_shoulder_pan_joint"]] = -0.3 + 0.35 * np.sin(0.6 * t + phase)
     values[:, idx["arm_shoulder_lift_joint"]] = 0.4
