@@ -244,3 +244,13 @@ def test_expectations_through_the_monitor_find_simulated_failures_at_their_onset
         assert trial.frame_times[start] <= report.onset <= trial.frame_times[start] + 0.2
         failed = next(a for a in report.actions if a.name == action)
         assert failed.contributing == ["expectations"] and failed.recovery
+
+
+def test_the_streaming_example_in_docs_runs(capsys):
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "monitor.md").read_text()
+    code = re.findall(r"```python\n(.*?)```", text, re.S)[0]
+    exec(compile(code, "docs/monitor.md", "exec"), {})
+    assert "drop carry 1.5" in capsys.readouterr().out
