@@ -164,6 +164,17 @@ def _polyline(times: Sequence[float], values: Sequence[float | None], axis: _Axi
     return lines
 
 
+def _raw_thresholds(report: Report, detector: str) -> str:
+    """The detector's raw-score threshold(s) in words: one value, or a range when it differs per action."""
+    values = sorted({round(d.threshold, 4) for a in report.actions for d in a.detectors
+                     if d.detector == detector and _finite(d.threshold)})
+    if not values:
+        return ""
+    if len(values) == 1:
+        return f"raw threshold {values[0]:.3g}"
+    return f"raw thresholds {values[0]:.3g}–{values[-1]:.3g}"
+
+
 def scores_svg(report: Report, axis: _Axis) -> str:
     """One panel per detector plus the fused score, on the normalised scale (threshold = 1)."""
     timeline = report.scores
@@ -197,10 +208,13 @@ def scores_svg(report: Report, axis: _Axis) -> str:
         for points in _polyline(timeline.times, values, axis, y_of):
             parts.append(f'<polyline points="{points}" fill="none" stroke="{colour}" stroke-width="1.8"/>')
         label = "fused score" if name == "fused" else name
+        raw = _raw_thresholds(report, name)
         parts.append(f'<text x="{LEFT - 8}" y="{y0 + panel / 2}" class="label" text-anchor="end">{esc(label)}</text>'
                      f'<text x="{LEFT - 8}" y="{y0 + panel / 2 + 15}" class="small" text-anchor="end">'
                      f'peak {peak:.2f}</text>'
-                     f'<text x="{LEFT + 3}" y="{y0 + 11}" class="small">{y_max:g}</text>'
+                     + (f'<text x="{LEFT - 8}" y="{y0 + panel / 2 + 28}" class="small" text-anchor="end">'
+                        f'{esc(raw)}</text>' if raw else "")
+                     + f'<text x="{LEFT + 3}" y="{y0 + 11}" class="small">{y_max:g}</text>'
                      f'<text x="{LEFT + 3}" y="{y0 + panel - 3}" class="small">0</text>')
     height = top + len(series) * (panel + gap) + 10
     parts.append(axis.ticks(height - 14, height - 14 - top))
