@@ -113,7 +113,10 @@ def toy_trial(outcome: int, rng: np.random.Generator, name: str = "toy", fps: fl
             p = blobs[b] + blob_v[b] * i
             p[0] = 46 + (p[0] - 46) % 36
             p[1] = 4 + (p[1] - 4) % 36
-            _rect(img, (p[0], p[1], p[0] + 6, p[1] + 6), tuple(int(v) for v in rng.integers(80, 255, 3)))
+            if b == 0:  # a lid-like strip in the clutter: only crops keep it out of view
+                _rect(img, (p[0], p[1], p[0] + 12, p[1] + 2), (235, 235, 235))
+            else:
+                _rect(img, (p[0], p[1], p[0] + 6, p[1] + 6), tuple(int(v) for v in rng.integers(80, 255, 3)))
         held = a in (2, 3) or (a == 1 and s > 0.5) or (a == 4 and s < 0.8)
         carried_to[i] = held
         if held:
@@ -127,17 +130,19 @@ def toy_trial(outcome: int, rng: np.random.Generator, name: str = "toy", fps: fl
         split = outcome == 1 and onset is not None and i >= onset
         opened = outcome == 2 and onset is not None and i >= onset
         if split:
-            gap = min(2 + (i - onset), 6)
+            gap = min(1 + (i - onset) // 3, 3)
             _rect(img, (ox0 - gap, oy0, obj_c[0] - 1 - gap, oy1 + gap), tuple(int(v) for v in color))
             _rect(img, (obj_c[0] + 1 + gap, oy0 + gap, ox1 + gap, oy1 + 2 * gap), tuple(int(v) for v in color))
             boxes["object"][i] = (ox0 - gap, oy0, ox1 + gap, oy1 + 2 * gap)
         else:
             _rect(img, (ox0, oy0, ox1, oy1), tuple(int(v) for v in color))
             if opened:
-                _rect(img, (ox0 - 3, oy0 - 4, ox1 + 3, oy0), (250, 250, 250))
+                lid = tuple(int(v) for v in (0.5 * color.astype(float) + 120))
+                _rect(img, (ox0 - 2, oy0 - 2, ox1 + 2, oy0), lid)
             boxes["object"][i] = (ox0, oy0, ox1, oy1)
         _rect(img, (ee[0] - 6, ee[1] - 4, ee[0] + 6, ee[1] + 3), (200, 200, 205))
-        frames[i] = img
+        noise = rng.normal(0.0, 10.0, img.shape)
+        frames[i] = np.clip(img + noise, 0, 255).astype(np.uint8)
         boxes["end_effector"][i] = (ee[0] - 6, ee[1] - 4, ee[0] + 6, ee[1] + 3)
         boxes["source_container"][i] = SOURCE
         boxes["destination_container"][i] = DESTINATION

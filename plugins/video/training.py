@@ -150,7 +150,7 @@ def train_classifier(model: nn.Module, examples: Sequence[Example], val_examples
     per_rank = len(examples) // world if world > 1 else len(examples)
     steps_per_epoch = max(1, math.ceil(per_rank / settings.batch_size))
     bar = None
-    if settings.show_progress and rank == 0:
+    if settings.show_progress and rank == 0 and progress is None:  # taskmon fit draws its own bar
         from tqdm import tqdm
 
         bar = tqdm(total=settings.epochs * steps_per_epoch, desc="video_classifier", unit="batch", leave=False)

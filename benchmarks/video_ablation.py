@@ -1,0 +1,189 @@
+"""Frame-selection ablation of thesis Table 6.2 on simulated pick-and-place failures.
+
+    python benchmarks/video_ablation.py [--seeds 0 1 2] [--train 96] [--test 64] [--epochs 12]
+
+Rows (each trained and tested on the same data, mean and spread over seeds):
+
+1. baseline        uniform frames over the whole trial, full frame, start jitter in training
+2. action subset   frames only from the task's relevant actions (MoveDestination, Wait, Place)
+3. + ROI crop      per-action crops from the task YAML's ROIs
+4. + train aug.    variable-frame-rate clips aligned with actions in training
+5. + test aug.     mean logits of the plain clip and one clip per action variant
+6. single action   one clip per relevant action, labels at the action's end, Eq. 6.1
+
+``--with-random`` adds the random-window augmentation (Table 6.3). Data:
+``--data toy`` (default) draws the ARMBench-like toy pick-and-place of
+``taskmon_plugins.video.toy`` (deconstruction while carried, open while
+placed, clutter outside the ROIs); ``--data simulator`` uses
+``taskmon.simulator`` with ``--task`` when the simulator has a pick-and-place
+scenario. Writes a JSON file and prints a Markdown table (F1 = macro F1
+over failure modes; recall and FPR per mode).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from taskmon_plugins.video.clips import PreparedTrial
+from taskmon_plugins.video.detector import VideoClassifierDetector
+
+from taskmon.trial.trial import Trial
+
+ROWS: list[tuple[str, dict[str, Any]]] = [
+    ("baseline", {"sampling": "uniform", "crop": False, "train_augmentation": None, "test_augmentation": None}),
+    ("action subset", {"sampling": "action_subset", "crop": False, "train_augmentation": None,
+                       "test_augmentation": None}),
+    ("+ ROI crop", {"sampling": "action_subset", "crop": True, "train_augmentation": None,
+                    "test_augmentation": None}),
+    ("+ train aug. (vfr)", {"sampling": "action_subset", "crop": True, "train_augmentation": "vfr",
+                            "test_augmentation": None}),
+    ("+ test aug. (vfr)", {"sampling": "action_subset", "crop": True, "train_augmentation": "vfr",
+                           "test_augmentation": "vfr"}),
+    ("single action", {"sampling": "single_action", "crop": True, "train_augmentation": None,
+                       "test_augmentation": None}),
+]
+RANDOM_ROW = ("+ train + test aug. (random)", {"sampling": "action_subset", "crop": True,
+                                               "train_augmentation": "random", "test_augmentation": "random"})
+
+
+def datasets(kind: str, task_name: str | None, seed: int, n_train: int, n_test: int) -> tuple[Any, list, list]:
+    if kind == "toy":
+        from taskmon_plugins.video.toy import toy_dataset, toy_task
+
+        return toy_task(), toy_dataset(n_train, seed=1000 + seed), toy_dataset(n_test, seed=2000 + seed)
+    from taskmon.simulator.dataset import simulate_trial, simulated_failures
+    from taskmon.task.loading import load_task
+
+    task = load_task(task_name or "armbench_pick_place")
+    modes = simulated_failures(task)
+    rng = np.random.default_rng(seed)
+
+    def draw(n: int, prefix: str) -> list[Trial]:
+        out = []
+        for k in range(n):
+            failure = None if rng.random() < 0.5 or not modes else str(rng.choice(modes))
+            out.append(simulate_trial(task, rng, failure, size=(160, 120), name=f"{prefix}{k:04d}"))
+        return out
+
+    return task, draw(n_train, f"s{seed}_train_"), draw(n_test, f"s{seed}_test_")
+
+
+class CachedPreparation:
+    """Decode and crop each trial once per crop setting, shared by every row of one seed."""
+
+    def __init__(self) -> None:
+        self.cache: dict[tuple[str, bool, int], PreparedTrial] = {}
+
+    def attach(self, detector: VideoClassifierDetector) -> None:
+        original = detector.prepare
+        key_of = (bool(detector.config["crop"]), int(detector.config["size"]))
+
+        def prepare(trial: Trial) -> PreparedTrial:
+            key = (trial.name, *key_of)
+            if key not in self.cache:
+                self.cache[key] = original(trial)
+            return self.cache[key]
+
+        detector.prepare = prepare  # type: ignore[method-assign]
+
+
+def run_row(task: Any, config: dict[str, Any], train: Sequence[Trial], test: Sequence[Trial],
+            cache: CachedPreparation) -> dict[str, Any]:
+    detector = VideoClassifierDetector(task, config)
+    cache.attach(detector)
+    start = time.perf_counter()
+    detector.fit(train)
+    fit_s = time.perf_counter() - start
+    start = time.perf_counter()
+    metrics = detector.evaluate(test)["classification"]
+    eval_s = time.perf_counter() - start
+    result = detector.train_result
+    out = {"f1": metrics["f1"], "accuracy": metrics["accuracy"], "failure_f1": metrics["failure"]["f1"],
+           "fit_s": fit_s, "eval_s": eval_s, "epochs": len(result.train_loss) if result else 0}
+    for name, entry in metrics["per_class"].items():
+        out[f"{name}_recall"] = entry["recall"]
+        out[f"{name}_fpr"] = entry["fpr"]
+    return out
+
+
+def summarise(runs: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    keys = [k for k in runs[0] if isinstance(runs[0][k], (int, float))]
+    summary = {}
+    for k in keys:
+        values = [float(r[k]) for r in runs if np.isfinite(r[k])]
+        summary[k] = {"mean": statistics.fmean(values) if values else float("nan"),
+                      "std": statistics.pstdev(values) if len(values) > 1 else 0.0}
+    return summary
+
+
+def markdown(results: dict[str, Any], modes: Sequence[str]) -> str:
+    head = "| ID | Frames | Crop | Aug. | F1 | " + " | ".join(f"{m} recall | {m} FPR" for m in modes) + \
+        " | failure F1 | accuracy | fit s |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for k, (label, row) in enumerate(results["rows"].items(), start=1):
+        s = row["summary"]
+        cfg = row["config"]
+        aug = "+".join(a for a, on in (("train", cfg["train_augmentation"]), ("test", cfg["test_augmentation"]))
+                       if on) or "-"
+        cells = [str(k), label, "yes" if cfg["crop"] else "-", aug,
+                 f"{100 * s['f1']['mean']:.1f} ± {100 * s['f1']['std']:.1f}"]
+        for m in modes:
+            cells.append(f"{100 * s[f'{m}_recall']['mean']:.1f}")
+            cells.append(f"{100 * s[f'{m}_fpr']['mean']:.1f}")
+        cells += [f"{100 * s['failure_f1']['mean']:.1f}", f"{100 * s['accuracy']['mean']:.1f}",
+                  f"{s['fit_s']['mean']:.0f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--train", type=int, default=96)
+    parser.add_argument("--test", type=int, default=64)
+    parser.add_argument("--frames", type=int, default=16)
+    parser.add_argument("--size", type=int, default=32)
+    parser.add_argument("--width", type=int, default=8)
+    parser.add_argument("--epochs", type=int, default=12)
+    parser.add_argument("--patience", type=int, default=4)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--data", choices=("toy", "simulator"), default="toy")
+    parser.add_argument("--task", default=None, help="task for --data simulator (default armbench_pick_place)")
+    parser.add_argument("--with-random", action="store_true", help="add the random-window augmentation row")
+    parser.add_argument("--rows", type=int, nargs="*", default=None, help="only these row ids (1-based)")
+    parser.add_argument("--out", default="video_ablation.json")
+    args = parser.parse_args()
+    rows = list(ROWS) + ([RANDOM_ROW] if args.with_random else [])
+    if args.rows:
+        rows = [rows[i - 1] for i in args.rows]
+    common = {"n_frames": args.frames, "size": args.size, "width": args.width, "epochs": args.epochs,
+              "patience": args.patience, "threads": args.threads, "progress": False, "batch_size": 8}
+    runs: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in rows}
+    modes: list[str] = []
+    for seed in args.seeds:
+        task, train, test = datasets(args.data, args.task, seed, args.train, args.test)
+        modes = [m.name for m in sorted(task.failure_modes, key=lambda m: m.class_id)]
+        cache = CachedPreparation()
+        for label, config in rows:
+            result = run_row(task, {**common, **config, "seed": seed}, train, test, cache)
+            runs[label].append(result)
+            print(f"seed {seed} {label:32s} F1 {100 * result['f1']:.1f}  fit {result['fit_s']:.0f} s "
+                  f"({result['epochs']} epochs)", flush=True)
+    results = {"data": args.data, "seeds": args.seeds, "train_trials": args.train, "test_trials": args.test,
+               "common": common,
+               "rows": {label: {"config": dict(config), "summary": summarise(runs[label]), "runs": runs[label]}
+                        for label, config in rows}}
+    Path(args.out).write_text(json.dumps(results, indent=1))
+    print()
+    print(markdown(results, modes))
+
+
+if __name__ == "__main__":
+    main()
