@@ -268,7 +268,11 @@ class Monitor:
                             verdict=verdict, alarm=alarm, onset=onset, explanation=explanation,
                             stale_inputs=tuple(sorted(stale_inputs)), degraded=tuple(self.degraded))
 
+    def _feature_seconds(self) -> float:
+        return sum(self.cache.compute_seconds.values())
+
     def _score(self, run: _DetectorRun, context: FrameContext) -> DetectorScore | None:
+        features_before = self._feature_seconds()
         start = self.timer()
         try:
             score = run.detector.score(context)
@@ -278,7 +282,11 @@ class Monitor:
             self._degrade(run, f"raised {type(exc).__name__}: {exc} at frame {context.index} "
                                f"(t = {context.time:.2f} s)")
             return None
+        # shared features are computed lazily by the first detector asking: they are timed (and reported)
+        # on their own, so they do not count against that detector's budget
         elapsed = self.timer() - start
+        if self.timer is _time.perf_counter:  # the cache times features with perf_counter too
+            elapsed = max(elapsed - (self._feature_seconds() - features_before), 0.0)
         run.calls += 1
         run.seconds += elapsed
         if score is not None:
