@@ -222,7 +222,7 @@ def test_guard_switches_the_tree_to_recovery_with_the_explanation():
     statuses = run_tree(root, clock, 30)
     assert statuses[-1] == Status.SUCCESS and recovery.status == Status.SUCCESS
     assert len(statuses) == 8  # the drop at t = 0.7 s is caught on that very tick
-    assert guard.status == Status.FAILURE or guard.failure is not None
+    assert guard.status == Status.FAILURE
     assert guard.failure.verdict == "drop" and guard.failure.action.name == "carry"
     assert "pick the object up again" in guard.feedback_message
     assert "gripper = -0.50, expected above 0.25" in guard.feedback_message
