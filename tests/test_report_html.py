@@ -132,3 +132,15 @@ def test_annotated_video_has_the_trials_frame_count(reports, tmp_path):
         # after the onset (frame 38) the verdict badge at the top right is red
         b, g, r = last[18, last.shape[1] - 12].astype(int)
         assert (r > 150 and g < 90) == drop
+
+
+def test_long_score_curves_are_decimated_keeping_the_peaks():
+    from taskmon.report.html import decimate
+
+    times = np.arange(100_000) / 30.0
+    values = np.zeros(100_000)
+    values[54_321] = 3.5
+    t, v = decimate(times, [None if i % 7 == 0 else x for i, x in enumerate(values)], max_points=1000)
+    assert len(t) == len(v) == 1000
+    assert max(x for x in v if x is not None) == 3.5
+    assert t[0] == 0.0 and t == sorted(t)

@@ -175,17 +175,39 @@ def _raw_thresholds(report: Report, detector: str) -> str:
     return f"raw thresholds {values[0]:.3g}–{values[-1]:.3g}"
 
 
+MAX_POINTS = 2000  # per curve: about two points per pixel of the chart
+
+
+def decimate(times: Sequence[float], values: Sequence[float | None],
+             max_points: int = MAX_POINTS) -> tuple[list[float], list[float | None]]:
+    """At most ``max_points`` samples, keeping each bin's maximum so that no alarm disappears from the plot."""
+    n = len(times)
+    if n <= max_points:
+        return list(times), list(values)
+    edges = np.linspace(0, n, max_points + 1).astype(int)
+    data = np.array([np.nan if v is None else v for v in values], dtype=np.float64)
+    t = np.asarray(times, dtype=np.float64)
+    out_t, out_v = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        if b <= a:
+            continue
+        chunk = data[a:b]
+        out_t.append(float(t[a]))
+        out_v.append(float(np.nanmax(chunk)) if np.isfinite(chunk).any() else None)
+    return out_t, out_v
+
+
 def scores_svg(report: Report, axis: _Axis) -> str:
     """One panel per detector plus the fused score, on the normalised scale (threshold = 1)."""
     timeline = report.scores
     if timeline is None or not timeline.times:
         return "<p class='muted'>No score timeline in this report.</p>"
-    series = [("fused", timeline.fused, "#222222")]
+    series = [("fused", *decimate(timeline.times, timeline.fused), "#222222")]
     for i, (name, values) in enumerate(timeline.detectors.items()):
-        series.append((name, values, DETECTOR_COLOURS[i % len(DETECTOR_COLOURS)]))
+        series.append((name, *decimate(timeline.times, values), DETECTOR_COLOURS[i % len(DETECTOR_COLOURS)]))
     panel, gap, top = 90, 18, 10
     parts = []
-    for k, (name, values, colour) in enumerate(series):
+    for k, (name, times, values, colour) in enumerate(series):
         finite = [v for v in values if v is not None and math.isfinite(v)]
         peak = max(finite) if finite else 0.0
         y_max = max(2.0, min(math.ceil(peak * 1.1 * 2) / 2, 10.0))
@@ -205,7 +227,7 @@ def scores_svg(report: Report, axis: _Axis) -> str:
         yt = y_of(1.0)
         parts.append(f'<line x1="{LEFT}" y1="{yt:.1f}" x2="{WIDTH - RIGHT}" y2="{yt:.1f}" class="threshold"/>'
                      f'<text x="{WIDTH - RIGHT - 4}" y="{yt - 5:.1f}" class="thr" text-anchor="end">threshold</text>')
-        for points in _polyline(timeline.times, values, axis, y_of):
+        for points in _polyline(times, values, axis, y_of):
             parts.append(f'<polyline points="{points}" fill="none" stroke="{colour}" stroke-width="1.8"/>')
         label = "fused score" if name == "fused" else name
         raw = _raw_thresholds(report, name)
