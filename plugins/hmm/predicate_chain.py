@@ -129,6 +129,10 @@ class PredicateGrounding:
         return tuple(self._state)
 
 
+#: Outcome of a state visit that lasted until the action ended.
+END = "end"
+
+
 def encode(state: Sequence[bool | None]) -> str:
     """A symbolic state as a string key: 1 true, 0 false, ? unknown (per predicate, in order)."""
     return "".join("?" if v is None else ("1" if v else "0") for v in state)
@@ -177,16 +181,21 @@ class PredicateChainDetector(Detector):
         self._last_event: tuple[float, Score] | None = None
 
     def _action_predicates(self) -> dict[int, list[int]]:
-        """Per action, the indices of the predicates its chain watches."""
+        """Per action, the indices of the predicates its chain watches (and, in ``_names``, what it calls them)."""
         every = list(range(len(self.predicates)))
+        self._names: dict[int, list[str]] = {}
         if self.config["scope"] == "task" or self.config.get("predicates"):
+            self._names = {a.id: [p.name for p in self.predicates] for a in self.task.actions}
             return {a.id: every for a in self.task.actions}
         index = {(p.signal, p.above, p.below, p.tare): i for i, p in enumerate(self.predicates)}
         out: dict[int, list[int]] = {}
         for action in self.task.actions:
-            own = sorted({index[(e.signal, e.above, e.below, e.tare)] for e in action.expectations})
+            own: dict[int, str] = {}
+            for e in action.expectations:  # the action's own name for a shared predicate
+                own.setdefault(index[(e.signal, e.above, e.below, e.tare)], e.name)
             if own:
-                out[action.id] = own
+                out[action.id] = sorted(own)
+                self._names[action.id] = [own[i] for i in sorted(own)]
         return out
 
     def _project(self, action_id: int, full: str) -> str | None:
@@ -211,11 +220,11 @@ class PredicateChainDetector(Detector):
             previous: str | None = None
             for action_id, _, full in self._states(trial):
                 state = None if action_id is None else self._project(action_id, full)
+                if action_id != current or state is None:
+                    self._count_end(current, previous)
+                    current, previous = action_id, None
                 if action_id is None or state is None:
-                    current, previous = action_id, None
                     continue
-                if action_id != current:
-                    current, previous = action_id, None
                 if previous is None:
                     start = self.starts.setdefault(action_id, {})
                     start[state] = start.get(state, 0) + 1
@@ -223,9 +232,18 @@ class PredicateChainDetector(Detector):
                     row = self.transitions.setdefault(action_id, {}).setdefault(previous, {})
                     row[state] = row.get(state, 0) + 1
                 previous = state
+            self._count_end(current, previous)
             if progress:
                 progress(n + 1, len(trials))
         self.fitted = True
+
+    def _count_end(self, action_id: int | None, state: str | None) -> None:
+        """The action ended in this state: an outcome of the visit like a change, so leaving a state
+        that nominal runs always stay in until the end is as unseen as any other transition."""
+        if action_id is None or state is None:
+            return
+        row = self.transitions.setdefault(action_id, {}).setdefault(state, {})
+        row[END] = row.get(END, 0) + 1
 
     # -- probabilities ------------------------------------------------------------------------------
     def _probability(self, counts: Mapping[str, int], target: str) -> tuple[float, int]:
@@ -237,13 +255,13 @@ class PredicateChainDetector(Detector):
 
     def _describe(self, action_id: int, before: str | None, after: str) -> str:
         changes = []
-        chosen = [self.predicates[i] for i in self.action_predicates[action_id]]
-        for i, p in enumerate(chosen):
+        chosen = self._names[action_id]
+        for i, name in enumerate(chosen):
             b = None if before is None else before[i]
             if b != after[i] and after[i] != "?":
-                changes.append(f"{p.name} became {'true' if after[i] == '1' else 'false'}")
+                changes.append(f"{name} became {'true' if after[i] == '1' else 'false'}")
         if not changes:
-            changes = [f"{p.name}={'true' if after[i] == '1' else 'false'}" for i, p in enumerate(chosen)
+            changes = [f"{name}={'true' if after[i] == '1' else 'false'}" for i, name in enumerate(chosen)
                        if after[i] != "?"]
         return ", ".join(changes)
 
@@ -289,9 +307,9 @@ class PredicateChainDetector(Detector):
         assert action.id is not None
         what = self._describe(action.id, before, after)
         how = ("never seen" if seen == 0 else f"seen {seen} times") + f" in {total} nominal "
-        how += "starts" if start else "changes from this state"
+        how += "starts" if start else "visits of the previous state"
         where = f"at the start of {action.name}" if start else f"during {action.name}"
-        names = [self.predicates[i].name for i in self.action_predicates[action.id]]
+        names = self._names[action.id]
         return Score(value=-math.log(max(p, 1e-12)),
                      evidence=f"{where}: {what} ({how}, p = {p:.3f})",
                      details={"predicates": names, "from": before, "to": after,
