@@ -269,7 +269,7 @@ class Monitor:
                             stale_inputs=tuple(sorted(stale_inputs)), degraded=tuple(self.degraded))
 
     def _feature_seconds(self) -> float:
-        return sum(self.cache.compute_seconds.values())
+        return sum(self.cache.compute_seconds.values()) if self.cache.compute_seconds else 0.0
 
     def _score(self, run: _DetectorRun, context: FrameContext) -> DetectorScore | None:
         features_before = self._feature_seconds()
@@ -337,7 +337,9 @@ class Monitor:
             value = observation.value_of(stream)
             if value is None:
                 continue
-            if not np.all(np.isfinite(np.asarray(value, dtype=np.float64))):
+            # one reduction: a sum is NaN or infinite exactly when some reading is (or it overflows: also bad)
+            total = float(value) if isinstance(value, (int, float)) else float(np.sum(value))
+            if not math.isfinite(total):
                 bad.add(stream)
                 self._inputs.nan[stream] = self._inputs.nan.get(stream, 0) + 1
         return bad
