@@ -27,6 +27,7 @@ from taskmon.task.model import TaskModel
 
 from .flow import FlowConfig, FlowEngine, prepare
 from .kinematics import DEFAULT_DEPTH_M, CameraPoses, expected_similarity, intrinsics_at, working_size
+from .memo import MEMO, digest
 from .registration import FourierMellin, from_flow
 from .similarity import Similarity
 
@@ -78,9 +79,18 @@ class OpticalFlowFeature(Feature):
         previous = self._previous
         if previous is not None and previous.shape != grey.shape:
             previous = None
-        flow = None if previous is None else self.engine(grey, previous)
+        flow = None
+        key = None
+        if previous is not None:
+            key = digest("flow", repr(self.settings), grey, previous)
+            stored = MEMO.get(key)
+            flow = stored.astype(np.float32) if stored is not None else self.engine(grey, previous)
+            if stored is None:
+                MEMO.put(key, flow.astype(np.float16))
         self._previous = grey
-        return FlowFrame(grey=grey, previous_grey=previous, flow=flow)
+        frame = FlowFrame(grey=grey, previous_grey=previous, flow=flow)
+        frame.memo["key"] = key
+        return frame
 
 
 class BodyProjectionFeature(Feature):
@@ -141,10 +151,22 @@ class BodyProjectionFeature(Feature):
         if previous is None:
             mask = body_mask(model, q, pose, K, size[0], size[1]) > 0
             return BodyFrame(mask=self._dilated(mask), flow=None, source="urdf")
+        key = digest("body", str(model.urdf_path), str(size), str(self.dilate), K, previous[0], q, previous[1], pose)
+        stored = MEMO.get(key)
+        if stored is not None:
+            packed, raw_mask_packed, values = stored
+            mask = np.unpackbits(packed, count=size[0] * size[1]).reshape(size[1], size[0]).astype(bool)
+            raw = np.unpackbits(raw_mask_packed, count=size[0] * size[1]).reshape(size[1], size[0]).astype(bool)
+            flow = np.zeros((size[1], size[0], 2), np.float32)
+            flow[raw] = values.astype(np.float32)
+            return BodyFrame(mask=mask, flow=flow, source="urdf")
         forward, mask8 = expected_body_flow(model, previous[0], q, previous[1], pose, K, size, at="now",
                                             return_mask=True)
         # projection's flow points t-1 -> t at pixels of t; ours is backward (towards t-1)
-        return BodyFrame(mask=self._dilated(mask8 > 0), flow=-forward, source="urdf")
+        raw = mask8 > 0
+        body = BodyFrame(mask=self._dilated(raw), flow=-forward, source="urdf")
+        MEMO.put(key, (np.packbits(body.mask), np.packbits(raw), body.flow[raw].astype(np.float16)))
+        return body
 
 
 class ExpectedCameraMotionFeature(Feature):
@@ -178,8 +200,8 @@ class ExpectedCameraMotionFeature(Feature):
 class RegistrationFeature(Feature):
     """Similarity between consecutive frames with the robot body masked out.
 
-    ``method``: ``fourier_mellin`` (thesis; default) or ``flow`` (RANSAC
-    similarity fit to the dense flow, about 1 ms).
+    ``method``: ``flow`` (default: a RANSAC similarity fit to the dense flow, about 1 ms, which the
+    online budget affords) or ``fourier_mellin`` (thesis; about 10 ms at 320x240).
     """
 
     name = "registration"
@@ -188,7 +210,7 @@ class RegistrationFeature(Feature):
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(task, config)
-        self.method = str(self.config.get("method", "fourier_mellin"))
+        self.method = str(self.config.get("method", "flow"))
         if self.method not in ("fourier_mellin", "flow"):
             from taskmon.errors import TaskmonError
 
@@ -220,10 +242,19 @@ class RegistrationFeature(Feature):
         previous_mask, self._previous_mask = self._previous_mask, mask
         if frame.flow is None or frame.previous_grey is None:
             return None
+        key = digest("registration", self.method, str(self.fm.angles), frame.memo.get("key"),
+                     None if mask is None else np.packbits(mask),
+                     None if previous_mask is None else np.packbits(previous_mask))
+        stored = MEMO.get(key)
+        if stored is not None:
+            return stored
         if self.method == "flow":
             both = mask if previous_mask is None else (mask | previous_mask if mask is not None else previous_mask)
-            return from_flow(frame.flow, both)
-        return self.fm(frame.previous_grey, frame.grey, previous_mask, mask)
+            result = from_flow(frame.flow, both)
+        else:
+            result = self.fm(frame.previous_grey, frame.grey, previous_mask, mask)
+        MEMO.put(key, result)
+        return result
 
 
 def camera_flow(cache: FeatureCache) -> np.ndarray | None:

@@ -8,7 +8,9 @@ how the scene moves as a function of the action's progress:
 
 - per frame, the motion of the region after camera compensation (the
   registered camera motion subtracted) and with the robot body masked out:
-  mean magnitude and mean flow vector (direction);
+  mean magnitude, fraction of moving pixels, a high quantile of the
+  magnitude (a small falling object barely changes the mean) and the mean
+  flow vector (direction);
 - per progress bin (elapsed time over the action's nominal median
   duration), the mean and spread of those statistics and of the motion
   accumulated since the action began.
@@ -42,15 +44,16 @@ from taskmon.trial.trial import Trial
 from .features import BodyFrame, FlowFrame, camera_flow
 
 WHOLE_IMAGE = "image"
-STAT_NAMES = ("magnitude", "vx", "vy", "cumulative")
+STAT_NAMES = ("magnitude", "moving", "peak", "vx", "vy", "cumulative")
+MAG, MOVING, PEAK, VX, VY, CUM = range(6)
 
 
 @dataclass
 class RegionStats:
     """Per progress bin: mean and standard deviation of each statistic, and how many frames fed it."""
 
-    mean: np.ndarray  # (bins, 4)
-    std: np.ndarray  # (bins, 4)
+    mean: np.ndarray  # (bins, len(STAT_NAMES))
+    std: np.ndarray  # (bins, len(STAT_NAMES))
     count: np.ndarray  # (bins,)
 
 
@@ -71,6 +74,7 @@ class MotionExpectationDetector(Detector):
             "missing_weight": 1.0,
             "compensate_camera": True,
             "smooth": 0.5,  # EMA factor on the per-frame magnitude (0 = none)
+            "peak_fraction": 0.01,  # "peak" = magnitude exceeded by this fraction of the region's pixels
         }
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
@@ -162,16 +166,20 @@ class MotionExpectationDetector(Detector):
             if keep is not None:
                 sel = sel & keep[y0:y1, x0:x1]
             area = (y1 - y0) * (x1 - x0) if keep is None else max(int(keep[y0:y1, x0:x1].sum()), 1)
-            if sel.any():
-                m = float(magnitude[y0:y1, x0:x1][sel].sum() / area)
+            n_moving = int(sel.sum())
+            if n_moving:
+                mags = magnitude[y0:y1, x0:x1][sel]
+                m = float(mags.sum() / area)
                 v = residual[y0:y1, x0:x1][sel].sum(axis=0) / area
+                k = max(int(round(float(self.config["peak_fraction"]) * area)), 1)
+                peak = float(np.partition(mags, len(mags) - k)[len(mags) - k]) if k <= len(mags) else 0.0
             else:
-                m, v = 0.0, np.zeros(2)
+                m, v, peak = 0.0, np.zeros(2), 0.0
             if alpha > 0 and name in self._smoothed:
                 m = alpha * self._smoothed[name] + (1 - alpha) * m
             self._smoothed[name] = m
             self._cumulative[name] = self._cumulative.get(name, 0.0) + m
-            out[name] = np.array([m, -float(v[0]), -float(v[1]), self._cumulative[name]])  # forward direction
+            out[name] = np.array([m, n_moving / area, peak, -float(v[0]), -float(v[1]), self._cumulative[name]])
         return out
 
     def _progress_bin(self, action_id: int | None, elapsed: float) -> tuple[int, float] | None:
@@ -240,18 +248,21 @@ class MotionExpectationDetector(Detector):
             learned = self.stats[(int(context.action.id), name)]
             value, mean, std = stats[name], learned.mean[b], learned.std[b]
             spread = std + floor + 0.1 * np.abs(mean)
-            z_mag = (value[0] - mean[0]) / spread[0]
-            z_dir = float(np.max(np.abs(value[1:3] - mean[1:3]) / spread[1:3]))
+            spread[MOVING] = std[MOVING] + 0.01 + 0.1 * mean[MOVING]
+            z_mag = float(max((value[i] - mean[i]) / spread[i] for i in (MAG, MOVING, PEAK)))
+            z_dir = float(np.max(np.abs(value[VX:VY + 1] - mean[VX:VY + 1]) / spread[VX:VY + 1]))
             unexpected = max(z_mag, min(z_dir, z_mag + 3.0))  # direction counts once something moves
             candidates = [(unexpected, (f"unexpected motion in region '{name}' during '{action}': "
-                                        f"{value[0]:.2f} px/frame towards ({value[1]:+.1f}, {value[2]:+.1f}) at "
-                                        f"{progress:.0%} of the action, nominal {mean[0]:.2f} +- {std[0]:.2f}"))]
+                                        f"{value[MAG]:.2f} px/frame on average, {value[MOVING]:.0%} of it moving, "
+                                        f"towards ({value[VX]:+.1f}, {value[VY]:+.1f}) at {progress:.0%} of the "
+                                        f"action; nominal {mean[MAG]:.2f} +- {std[MAG]:.2f} px/frame, "
+                                        f"{mean[MOVING]:.0%} moving"))]
             if mode in ("some", "both"):
-                spread_c = std[3] + floor * (b + 1) + 0.1 * abs(mean[3])
-                z_miss = float(self.config["missing_weight"]) * (mean[3] - value[3]) / spread_c
+                spread_c = std[CUM] + floor * (b + 1) + 0.1 * abs(mean[CUM])
+                z_miss = float(self.config["missing_weight"]) * (mean[CUM] - value[CUM]) / spread_c
                 candidates.append((z_miss, (f"missing motion in region '{name}' during '{action}': "
-                                            f"{value[3]:.1f} px accumulated by {progress:.0%} of the action, "
-                                            f"nominal {mean[3]:.1f} +- {std[3]:.1f}")))
+                                            f"{value[CUM]:.1f} px accumulated by {progress:.0%} of the action, "
+                                            f"nominal {mean[CUM]:.1f} +- {std[CUM]:.1f}")))
             for z, sentence in candidates:
                 per_region[name] = max(per_region.get(name, -np.inf), float(z))
                 if best is None or z > best[0]:

@@ -81,32 +81,36 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray, centre: tuple[float, float]
 def fit_similarity_ransac(src: np.ndarray, dst: np.ndarray, centre: tuple[float, float],
                           iterations: int = 64, inlier_px: float = 1.0,
                           rng: np.random.Generator | None = None) -> Similarity:
-    """Robust similarity (RANSAC on pairs, then least squares on the inliers); confidence = inlier fraction."""
+    """Robust similarity (RANSAC on point pairs, then least squares on the inliers); confidence = inlier fraction.
+
+    Vectorised: a similarity is one complex multiplication plus a complex
+    offset, so all hypotheses are scored against all points in one array op.
+    """
     n = len(src)
     if n < 2:
         return Similarity(confidence=0.0)
     rng = rng or np.random.default_rng(0)
-    src = np.asarray(src, dtype=np.float64)
-    dst = np.asarray(dst, dtype=np.float64)
-    best: np.ndarray | None = None
-    best_count = -1
-    pairs = rng.integers(0, n, size=(iterations, 2))
-    for i, j in pairs:
-        if i == j:
-            continue
-        model = fit_similarity(src[[i, j]], dst[[i, j]], centre)
-        pred = apply(model, src, centre)
-        inliers = np.sum((pred - dst) ** 2, axis=1) < inlier_px ** 2
-        count = int(inliers.sum())
-        if count > best_count:
-            best, best_count = inliers, count
-    if best is None or best_count < 2:
+    c = complex(*centre)
+    zs = np.asarray(src, dtype=np.float64) @ np.array([1.0, 1j]) - c
+    zd = np.asarray(dst, dtype=np.float64) @ np.array([1.0, 1j]) - c
+    i, j = rng.integers(0, n, size=(2, iterations))
+    ok = zs[i] != zs[j]
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return Similarity(confidence=0.0)
+    rot = (zd[j] - zd[i]) / (zs[j] - zs[i])
+    off = zd[i] - rot * zs[i]
+    residual = np.abs(rot[:, None] * zs[None, :] + off[:, None] - zd[None, :])
+    inliers = residual < inlier_px
+    best = inliers[int(np.argmax(inliers.sum(axis=1)))]
+    if best.sum() < 2:
         best = np.ones(n, dtype=bool)
-    model = fit_similarity(src[best], dst[best], centre)
-    inliers = np.sum((apply(model, src, centre) - dst) ** 2, axis=1) < inlier_px ** 2
-    if inliers.sum() >= 2:
-        model = fit_similarity(src[inliers], dst[inliers], centre)
-    return Similarity(model.tx, model.ty, model.scale, model.rotation, confidence=float(inliers.mean()))
+    src_a, dst_a = np.asarray(src, dtype=np.float64), np.asarray(dst, dtype=np.float64)
+    model = fit_similarity(src_a[best], dst_a[best], centre)
+    final = np.sum((apply(model, src_a, centre) - dst_a) ** 2, axis=1) < inlier_px ** 2
+    if final.sum() >= 2:
+        model = fit_similarity(src_a[final], dst_a[final], centre)
+    return Similarity(model.tx, model.ty, model.scale, model.rotation, confidence=float(final.mean()))
 
 
 def apply(model: Similarity, points: np.ndarray, centre: tuple[float, float]) -> np.ndarray:
