@@ -165,5 +165,6 @@ detectors:
       n_states: 5
       margin: 1.0          # thresholds allow twice the held-out nominal spread (cross-day allowance)
       actions: [approach, grasp, lift, carry, place]   # idle is not part of the task's failure modes
+  - type: predicate_chain   # Markov chain per action over its expectations' predicates (Hegemann et al.)
 fusion:
   strategy: max
