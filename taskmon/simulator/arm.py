@@ -15,7 +15,7 @@ import math
 
 from taskmon.errors import TaskmonError
 
-SHOULDER_X, SHOULDER_Y, SHOULDER_Z0 = 0.02, -0.10, 0.75  # shoulder-lift axis at torso lift 0
+SHOULDER_X, SHOULDER_Y, SHOULDER_Z0 = 0.02, -0.20, 0.75  # shoulder-lift axis at torso lift 0
 UPPER, FOREARM, WRIST_TO_EE = 0.34, 0.30, 0.18
 
 

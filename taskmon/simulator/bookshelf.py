@@ -61,7 +61,7 @@ def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np
     board = shelf.board_z[2]
     book = random_book(rng, thick=(0.03, 0.045))
     mass = float(rng.uniform(0.35, 0.8))
-    y_t = -0.10 + float(rng.uniform(-0.03, 0.03))
+    y_t = -0.20 + float(rng.uniform(-0.03, 0.03))  # in line with the shoulder: the book stays square
     x_c = shelf.front_x + 0.015 + book.depth / 2 + float(rng.uniform(0.0, 0.02))
     if failure == "book_falls":
         x_c = shelf.front_x - float(rng.uniform(0.005, 0.025))  # centre of mass beyond the board's edge
@@ -80,7 +80,7 @@ def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np
     torso0 = float(rng.uniform(0.02, 0.06))
     torso1 = torso0 + float(rng.uniform(0.08, 0.14))
     look = np.array([x_c + 0.05, y_t + 0.05, board + 0.12])
-    tuck = (0.40 + float(rng.uniform(-0.02, 0.02)), -0.22, 0.82 + torso0 + float(rng.uniform(-0.02, 0.02)))
+    tuck = (0.40 + float(rng.uniform(-0.02, 0.02)), -0.28, 0.82 + torso0 + float(rng.uniform(-0.02, 0.02)))
     ee_place = np.array([x_c - 0.05, y_t, z_c])
     ee_pre = ee_place + np.array([-0.16 + float(rng.uniform(-0.02, 0.02)), 0.0, 0.03])
     hold = book.thickness / 2

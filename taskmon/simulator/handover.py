@@ -118,8 +118,8 @@ def _plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, dire
     names = robot.joint_names
     torso0 = float(rng.uniform(0.03, 0.08))
     torso1 = torso0 + float(rng.uniform(0.05, 0.1))
-    handover = np.array([rng.uniform(0.64, 0.72), -0.10 + rng.uniform(-0.04, 0.04), rng.uniform(0.98, 1.06)])
-    tuck = (0.40, -0.22, 0.84 + torso0)
+    handover = np.array([rng.uniform(0.64, 0.72), -0.14 + rng.uniform(-0.04, 0.04), rng.uniform(0.98, 1.06)])
+    tuck = (0.40, -0.30, 0.84 + torso0)
     look0 = np.array([1.9, -0.1, 0.95])
     look1 = handover + np.array([0.35, 0.05, 0.05])
     hold = width / 2

@@ -65,7 +65,7 @@
 
   <joint name="arm_shoulder_pan_joint" type="revolute">
     <parent link="torso_lift_link"/><child link="arm_shoulder_pan_link"/>
-    <origin xyz="0.12 -0.10 0.40"/><axis xyz="0 0 1"/>
+    <origin xyz="0.12 -0.20 0.40"/><axis xyz="0 0 1"/>
     <limit lower="-2.0" upper="2.0" effort="50" velocity="1.0"/>
   </joint>
   <link name="arm_shoulder_pan_link">
