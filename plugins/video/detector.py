@@ -122,6 +122,7 @@ class VideoClassifierDetector(Detector):
         self.heads = head_layout(c)
         self.streams = streams_of(self.heads)
         self.sensor_names = [s for s in self.streams if s in SENSOR_STREAMS]
+        self.modalities = ("video", *self.sensor_names)  # what the monitor must feed this instance
         self.outcomes = OutcomeSpace.of_task(task, c["loss"], c["aggregation_priority"])
         self.rois = action_crop_rois(task, c["rois"])
         relevant = tuple(a.id for a in task.actions if a.relevant) or tuple(a.id for a in task.actions)
@@ -310,11 +311,11 @@ class VideoClassifierDetector(Detector):
             verdict = self.action_verdict(prepared, 0, len(items) - 1)
             self._action_probs.append(verdict.probabilities)
             return self._score(verdict, prepared, items, action.name)
-        if action.id != self._last_relevant_present():
+        if action.id != self._last_relevant_action():
             return None
         return self._trial_score(action.name)
 
-    def _last_relevant_present(self) -> int | None:
+    def _last_relevant_action(self) -> int | None:
         """The relevant action that comes last in the task's order: after it the clip is complete."""
         order = [a.id for a in self.task.actions if a.id in self.sampler.relevant_ids]
         return order[-1] if order else None
