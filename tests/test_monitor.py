@@ -254,3 +254,19 @@ def test_the_streaming_example_in_docs_runs(capsys):
     code = re.findall(r"```python\n(.*?)```", text, re.S)[0]
     exec(compile(code, "docs/monitor.md", "exec"), {})
     assert "drop carry 1.5" in capsys.readouterr().out
+
+
+def test_evidence_keeps_one_sentence_per_violated_expectation():
+    from taskmon.detectors.contract import DetectorScore
+    from taskmon.monitor.action_summary import DetectorTally
+
+    def score(*names):
+        items = [{"expectation": n, "sentence": f"{n} violated"} for n in names]
+        return DetectorScore("expectations", 2.0, 2.0, 1.0, True, evidence="; ".join(i["sentence"] for i in items),
+                             details={"violations": list(names), "items": items})
+
+    tally = DetectorTally("expectations", "expectations")
+    for i, names in enumerate([("force",), ("force",), ("force", "gripper"), ("gripper",)]):
+        tally.add(i * 0.1, i, score(*names))
+    assert tally.evidence == ["force violated", "gripper violated"]
+    assert tally.expectations == ["force", "gripper"] and tally.first_alarm == 0.0

@@ -62,9 +62,13 @@ class DetectorTally:
         names = expectation_names(score.details)
         new_names = [n for n in names if n not in self.expectations]
         # one sentence per violated expectation: the first frame says it, later frames repeat it
-        worth_saying = bool(new_names) if names else score.evidence not in self.evidence
-        if score.evidence and worth_saying and len(self.evidence) < MAX_EVIDENCE:
-            self.evidence.append(score.evidence)
+        sentences = _item_sentences(score.details, new_names)
+        if sentences is None:
+            worth_saying = bool(new_names) if names else score.evidence not in self.evidence
+            sentences = [score.evidence] if score.evidence and worth_saying else []
+        for sentence in sentences:
+            if sentence not in self.evidence and len(self.evidence) < MAX_EVIDENCE:
+                self.evidence.append(sentence)
         for name in new_names:
             if len(self.expectations) < MAX_EXPECTATIONS:
                 self.expectations.append(name)
@@ -84,6 +88,20 @@ class DetectorTally:
             mean_score=round(self.total / self.count, 5) if self.count else None,
             first_alarm=self.first_alarm, threshold=self.threshold, failure_mode=self.failure_mode,
             evidence=list(self.evidence), degraded=self.degraded)
+
+
+def _item_sentences(details: dict, names: list[str]) -> list[str] | None:
+    """Sentences of the named expectations from ``details["items"]`` (one per violation), if given."""
+    items = details.get("items")
+    if not isinstance(items, list) or not items:
+        return None
+    wanted = set(names)
+    found: list[str] = []
+    for item in items:
+        if isinstance(item, dict) and item.get("expectation") in wanted and isinstance(item.get("sentence"), str):
+            wanted.discard(item["expectation"])
+            found.append(item["sentence"])
+    return found
 
 
 class ActionTally:
