@@ -270,3 +270,17 @@ def test_evidence_keeps_one_sentence_per_violated_expectation():
         tally.add(i * 0.1, i, score(*names))
     assert tally.evidence == ["force violated", "gripper violated"]
     assert tally.expectations == ["force", "gripper"] and tally.first_alarm == 0.0
+
+
+def test_unnumbered_observations_are_counted_and_backward_time_is_reported():
+    task = toy_task()
+    monitor = Monitor(task, [fitted_weight(task)])
+    observations = list(observations_from_trial(toy_trial()))
+    for obs in observations:
+        obs.index = 0  # a live source that does not number its observations
+    observations[30].time = observations[29].time - 0.05
+    verdicts = [monitor.step(obs) for obs in observations]
+    assert [v.index for v in verdicts] == list(range(80))
+    report = monitor.finish()
+    assert [a.start_frame for a in report.actions] == [0, 20, 30, 60]
+    assert any("went backwards 1 times" in w for w in report.health.warnings)

@@ -178,6 +178,8 @@ class Monitor:
         self._current_key: tuple[Any, ...] | None = None
         self._last_context: FrameContext | None = None
         self._trial_start: float | None = None
+        self._last_time: float | None = None
+        self._backwards = 0
         self._frames = 0
         self._stale_frames = 0
         self._outside_frames = 0
@@ -203,9 +205,14 @@ class Monitor:
         if self._finished:
             raise RuntimeError("Monitor.step after finish(): call reset() to monitor a new trial")
         began = self.timer()
-        t, index = float(observation.time), int(observation.index)
+        t = float(observation.time)
+        # a live source may not number its observations: then the monitor counts them
+        index = int(observation.index) if observation.index or self._frames == 0 else self._frames
         if self._trial_start is None:
             self._trial_start = t
+        elif self._last_time is not None and t < self._last_time:
+            self._backwards += 1
+        self._last_time = t
         self._frames += 1
         bad_streams = self._count_nan(observation)
         action = self.tracker.update(observation)
@@ -455,6 +462,8 @@ class Monitor:
         if self._dropped_actions:
             warnings.append(f"{self._dropped_actions} older action reports were dropped to bound memory "
                             f"(max_actions = {self.max_actions}); nominal ones go first")
+        if self._backwards:
+            warnings.append(f"observation time went backwards {self._backwards} times (clock or ordering problem)")
         if self._outside_frames:
             warnings.append(f"{self._outside_frames} frames outside any known action (not in the action list)")
         for modality, count in sorted(self._inputs.missing.items()):
