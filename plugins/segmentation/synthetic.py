@@ -51,8 +51,13 @@ def _durations(rng: np.random.Generator, fps: float) -> list[int]:
 
 
 def synthetic_handover_trial(rng: np.random.Generator, outcome: int, name: str, fps: float = 15.0,
-                             size: tuple[int, int] = (64, 48), noise: float = 12.0) -> Trial:
-    """One trial with video, wrench, gripper, robot and human actions and its outcome label."""
+                             size: tuple[int, int] = (64, 48), noise: float = 12.0, nuisance: float = 1.0) -> Trial:
+    """One trial with video, wrench, gripper, robot and human actions and its outcome label.
+
+    ``nuisance`` scales what varies between trials without telling the
+    outcome (lighting, camera shake, a passer-by in the background, the
+    force sensor's bias and noise): 0 gives an easy, clean dataset.
+    """
     w, h = size
     lengths = _durations(rng, fps)
     robot = np.concatenate([np.full(n, i) for i, n in enumerate(lengths)])
@@ -97,8 +102,8 @@ def synthetic_handover_trial(rng: np.random.Generator, outcome: int, name: str, 
         tug = slice(h_reach, min(release if released else h_leave, m))
         fz[tug] += 0.8
     wrench = np.zeros((m, 6))
-    wrench[:, 2] = fz
-    wrench += rng.normal(0, 0.25, wrench.shape)
+    wrench[:, 2] = fz + nuisance * rng.normal(0, 0.8)  # a per-trial bias, as between recording days
+    wrench += rng.normal(0, 0.25 + 0.35 * nuisance, wrench.shape)
     # object position
     ox, oy = gx + 3.0, np.full(m, 0.5 * h)
     if outcome == 0:
@@ -107,18 +112,25 @@ def synthetic_handover_trial(rng: np.random.Generator, outcome: int, name: str, 
         fall = np.arange(m - release)
         ox[release:] = meet + 3.0
         oy[release:] = np.minimum(0.5 * h + 0.6 * fall ** 1.5, h - 4)
-    base = np.linspace(60, 140, w)[None, :, None] * np.ones((h, 1, 3))
+    light = 1.0 + nuisance * rng.uniform(-0.3, 0.3)
+    base = light * np.linspace(60, 140, w)[None, :, None] * np.ones((h, 1, 3))
     frames = np.empty((m, h, w, 3), np.uint8)
     yy = np.arange(h)[:, None]
     xx = np.arange(w)[None, :]
+    shake = np.round(nuisance * rng.normal(0, 0.7, size=(m, 2))).astype(int)
+    walker = rng.random() < 0.5 * nuisance  # someone passes at the back, unrelated to the handover
+    walk_y = rng.uniform(0.1, 0.25) * h
+    walk_x = np.linspace(-0.2 * w, 1.2 * w, m) if rng.random() < 0.5 else np.linspace(1.2 * w, -0.2 * w, m)
     for i in range(m):
         img = base + rng.normal(0, noise, (h, w, 3))
+        if walker:
+            img[(yy - walk_y) ** 2 + (xx - walk_x[i]) ** 2 < 14] = (215, 165, 135)
         img[int(0.4 * h):int(0.6 * h), max(0, int(gx[i]) - 4):int(gx[i]) + 2] = (30, 30, 40)
         hand = (yy - 0.5 * h) ** 2 + (xx - hx[i]) ** 2 < 16
         img[hand] = (220, 170, 140)
         obj = (np.abs(yy - oy[i]) < 2.5) & (np.abs(xx - ox[i]) < 2.5)
         img[obj] = (200, 30, 30)
-        frames[i] = np.clip(img, 0, 255)
+        frames[i] = np.roll(np.clip(img, 0, 255), tuple(shake[i]), axis=(0, 1))
     times = np.arange(m) / fps
     wrench_times = times + 0.004
     return Trial(
