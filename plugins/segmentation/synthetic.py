@@ -28,7 +28,9 @@ def handover_task() -> TaskModel:
     return TaskModel.model_validate({
         "schema_version": 1,
         "task": "handover_r2h_synthetic",
-        "robot": {"name": "synthetic", "urdf": "bundled:mobile_manipulator"},
+        "robot": {"name": "synthetic", "urdf": "bundled:mobile_manipulator",
+                  "camera": {"frame": "head_camera_optical", "width": 64, "height": 48, "fps": 15.0,
+                             "intrinsics": {"fx": 60.0, "fy": 60.0, "cx": 32.0, "cy": 24.0}}},
         "modalities": ["video", "wrench", "gripper", "human_actions"],
         "actions": [{"id": i, "name": n} for i, n in enumerate(ROBOT_ACTIONS)],
         "failure_modes": [
@@ -132,7 +134,7 @@ def synthetic_handover_trial(rng: np.random.Generator, outcome: int, name: str, 
         img[obj] = (200, 30, 30)
         frames[i] = np.roll(np.clip(img, 0, 255), tuple(shake[i]), axis=(0, 1))
     times = np.arange(m) / fps
-    wrench_times = times + 0.004
+    wrench_times = times - 0.004  # each reading just before its frame
     return Trial(
         name=name, frame_times=times, frames=FrameSource.from_array(frames, name),
         streams={WRENCH: Stream(wrench_times, wrench, WRENCH_AXES),

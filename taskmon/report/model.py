@@ -139,6 +139,10 @@ class Report(ReportModel):
                                                    description="Verdicts given for the whole trial.")
     scores: ScoreTimeline | None = None
     human_actions: list[Segment] = Field(default_factory=list)
+    predicted_human_actions: list[Segment] = Field(
+        default_factory=list,
+        description="Human actions as a detector predicted them online, frame by frame, with the mean "
+        "confidence per segment (from the segmentation detector's trial_ended details['human_actions']).")
     health: MonitorHealth
     timings: Timings = Field(default_factory=Timings)
     ground_truth: GroundTruth | None = None
