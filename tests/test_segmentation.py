@@ -16,6 +16,7 @@ from taskmon_plugins.segmentation.synthetic import handover_task, synthetic_hand
 
 from taskmon.detectors.contract import replay
 from taskmon.errors import PluginError, TrialError
+from taskmon.report.model import Segment
 from taskmon.trial.trial import Trial
 
 TINY = {"stages": 2, "layers": 4, "channels": 16, "epochs": 12, "lr": 2e-3, "flow_size": [64, 48],
@@ -178,6 +179,7 @@ def test_detector_scores_online_saves_and_reports_human_actions(tmp_path, handov
     segs = end.details["human_actions"]
     assert segs[0]["start_frame"] == 0 and segs[-1]["end_frame"] == trials[6].n_frames - 1
     assert all(a["end_frame"] + 1 == b["start_frame"] for a, b in zip(segs, segs[1:]))
+    assert all(Segment.model_validate(s).confidence <= 1.0 for s in segs)  # what the report holds
     # the online scores equal the offline causal pass over the whole trial
     _, probs = detector.model.predict_trial(trials[6])
     np.testing.assert_allclose(values, 1.0 - probs["outcome"][:, 0], atol=1e-5)

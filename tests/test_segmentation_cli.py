@@ -72,4 +72,4 @@ def test_fit_and_monitor_without_a_recorded_timeline(tmp_path, monkeypatch):
 def _defaults() -> dict:
     from taskmon_plugins.segmentation.model import DEFAULTS
 
-    return {**DEFAULTS, "causal": False, "decode": "graph", "switch_penalty": 2.0, "patience": 30}
+    return {**DEFAULTS, "causal": False, "decode": "graph", "switch_penalty": 2.0, "patience": 30, "batch_size": 2}

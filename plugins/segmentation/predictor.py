@@ -59,8 +59,9 @@ class SegmentationActionPredictor(ActionPredictor):
 
     @classmethod
     def default_config(cls) -> dict[str, Any]:
-        return {**DEFAULTS, "causal": False, "epochs": 80, "patience": 30, "decode": "graph",
-                "switch_penalty": 2.0}
+        # a few labelled trials: small batches give enough optimiser steps per epoch
+        return {**DEFAULTS, "causal": False, "epochs": 80, "patience": 30, "batch_size": 2, "lr": 1e-3,
+                "decode": "graph", "switch_penalty": 2.0}
 
     def fit(self, trials: Sequence[Trial]) -> None:
         self.model.fit([t for t in trials if t.actions is not None and not t.actions_predicted])
