@@ -69,9 +69,8 @@ actions:
         signal: gripper
         above: -0.25
         below: 0.25
-        when: eventually
-        within_s: 2.5
-        description: The gripper closes on the object (partially closed, not empty) within 2.5 s.
+        when: at_end
+        description: The gripper has closed on the object (partially closed, not empty, not open).
   - id: 3
     name: retract
     description: The arm returns to its tucked pose holding the object; the person steps back.

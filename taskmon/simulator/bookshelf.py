@@ -56,7 +56,7 @@ def _pivot_pose(T0: np.ndarray, pivot: np.ndarray, axis: np.ndarray, angle: floa
 
 def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np.ndarray, width: int,
          height: int) -> Episode:
-    shelf = Shelf(front_x=float(rng.uniform(0.72, 0.76)), depth=0.30, width=float(rng.uniform(1.0, 1.2)),
+    shelf = Shelf(front_x=float(rng.uniform(0.68, 0.72)), depth=0.30, width=float(rng.uniform(1.0, 1.2)),
                   board_z=[z + float(rng.uniform(-0.015, 0.015)) for z in (0.06, 0.46, 0.86, 1.26, 1.62)])
     board = shelf.board_z[2]
     book = random_book(rng, thick=(0.03, 0.045))
@@ -106,7 +106,9 @@ def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np
 
     kin = Kinematics(robot, traj)
     anomalies: list[tuple[float, float]] = []
-    events: dict = {"place_time": round(t_place, 4)}
+    # where the book should end up: the front edge of the target board below it (base frame, m)
+    events: dict = {"place_time": round(t_place, 4),
+                    "board_edge": [round(shelf.front_x, 4), round(y_t, 4), round(board, 4)]}
 
     # -- failure events that change the trajectory -----------------------------------------------
     t_slip = math.inf

@@ -80,20 +80,21 @@ def trial_rng(seed: int, index: int) -> np.random.Generator:
 
 def simulate_trial(task: TaskModel | str | Path, rng: np.random.Generator | int = 0, failure: str | None = None,
                    size: tuple[int, int] | None = None, fps: float | None = None, name: str = "trial",
-                   keep_frames: bool = True) -> Trial:
-    """One simulated trial in memory (frames included unless ``keep_frames`` is False).
+                   video: bool = True) -> Trial:
+    """One simulated trial in memory, frames included (``video`` False: no images are drawn, which is
+    much faster; every other array is identical to the one with video).
 
     ``failure`` is None (nominal) or a failure mode name of the task that the
     simulator produces (:func:`simulated_failures`); ``size`` is (width,
     height), default the task camera's; ``fps`` defaults to the camera's.
     """
-    trial, _ = _simulate(task, rng, failure, size, fps, name, keep_frames)
+    trial, _ = _simulate(task, rng, failure, size, fps, name, keep_frames=True, render=video)
     return trial
 
 
 def _simulate(task: TaskModel | str | Path, rng: np.random.Generator | int, failure: str | None,
               size: tuple[int, int] | None, fps: float | None, name: str,
-              keep_frames: bool = True) -> tuple[Trial, np.ndarray]:
+              keep_frames: bool = True, render: bool = True) -> tuple[Trial, np.ndarray | None]:
     task = _task(task)
     planner, known = scenario_of(task)
     if failure is not None and failure != "nominal":
@@ -122,7 +123,7 @@ def _simulate(task: TaskModel | str | Path, rng: np.random.Generator | int, fail
     for human, _, _ in episode.human_actions or []:
         if human not in {h.name for h in task.human_actions}:
             raise TaskmonError(f"task {task.task!r} has no human action {human!r} (human_actions)")
-    return render_episode(episode, task, robot, K, width, height, fps, gen, name, keep_frames)
+    return render_episode(episode, task, robot, K, width, height, fps, gen, name, keep_frames, render)
 
 
 def plan_outcomes(task: TaskModel, n: int, seed: int, failure_rate: float) -> list[str | None]:

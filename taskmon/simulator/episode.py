@@ -123,8 +123,12 @@ def frame_clock(duration: float, fps: float, rng: np.random.Generator) -> np.nda
 
 def render_episode(episode: Episode, task: TaskModel, robot: RobotModel, K: np.ndarray, width: int, height: int,
                    fps: float, rng: np.random.Generator, name: str = "trial",
-                   keep_frames: bool = True) -> tuple[Trial, np.ndarray]:
-    """Frames (M, H, W, 3) RGB and the Trial (frames attached in memory) of a planned episode."""
+                   keep_frames: bool = True, render: bool = True) -> tuple[Trial, np.ndarray | None]:
+    """The Trial (frames attached in memory unless ``keep_frames`` is False) and its frames (M, H, W, 3) RGB.
+
+    With ``render`` False no image is drawn (frames None) but every other
+    array is the same as with it: the random draws do not depend on it.
+    """
     kin = Kinematics(robot, episode.trajectory)
     frame_times = frame_clock(episode.duration, fps, rng)
     m = len(frame_times)
@@ -181,7 +185,7 @@ def render_episode(episode: Episode, task: TaskModel, robot: RobotModel, K: np.n
     tinted = [TexturedPlane(p.origin, p.u_axis, p.v_axis, p.size_u, p.size_v,
                             np.clip(tex.astype(np.float32) * tint, 0, 255).astype(np.uint8)) for p, tex in textures]
 
-    frames = np.empty((m, height, width, 3), dtype=np.uint8)
+    frames = np.empty((m if render else 0, height, width, 3), dtype=np.uint8)
     named: dict[str, list[int]] = {}
     for k, t in enumerate(episode.tracks):
         if t.solid.name:
@@ -203,10 +207,10 @@ def render_episode(episode: Episode, task: TaskModel, robot: RobotModel, K: np.n
     drawn_idx = [j for j, s in enumerate(robot_solids) if s.faces]
     parts = RigidParts(drawn + [t.solid for t in episode.tracks])
     fill = np.clip(bg, 0, 255).astype(np.uint8)
-    for i in range(m):
+
+    def draw(i: int, w2c: np.ndarray) -> None:
         image = frames[i]
         image[:] = fill
-        w2c = np.linalg.inv(camera_poses[i])
         for plane in tinted:
             renderer.draw_plane(image, plane, w2c)
         poses = np.concatenate([link_poses[i, drawn_idx]] + [tp[i][None] for tp in track_poses]) \
@@ -223,9 +227,15 @@ def render_episode(episode: Episode, task: TaskModel, robot: RobotModel, K: np.n
             if g not in lut_cache:
                 lut_cache[g] = np.clip(np.arange(256) * g, 0, 255).astype(np.uint8)
             cv2.LUT(image, lut_cache[g], dst=image)
+        cv2.GaussianBlur(image, (3, 3), 0.6, dst=image)  # lens blur; also smooths the polygon edges
         a, b, c = offsets[i]
         cv2.add(image, noise_pos[a][:, b:b + width], dst=image)
         cv2.subtract(image, noise_neg[c][:, 6 - b:6 - b + width], dst=image)
+
+    for i in range(m):
+        w2c = np.linalg.inv(camera_poses[i])
+        if render:
+            draw(i, w2c)
         # ground-truth boxes
         for n, ks in named.items():
             boxes[n][i] = _union([solid_box_2d(episode.tracks[k].solid, track_poses[k][i], w2c, K, width, height)
@@ -261,13 +271,13 @@ def render_episode(episode: Episode, task: TaskModel, robot: RobotModel, K: np.n
                     extra={"simulated": True, "task": task.task, **episode.events})
     trial = Trial(
         name=name, frame_times=frame_times,
-        frames=FrameSource.from_array(frames, describe=f"simulated {name}") if keep_frames else None,
+        frames=FrameSource.from_array(frames, describe=f"simulated {name}") if keep_frames and render else None,
         streams={JOINT_POSITIONS: Stream(joint_times, pos, names), JOINT_VELOCITIES: Stream(joint_times, vel, names),
                  WRENCH: Stream(wrench_times, wrench, WRENCH_AXES), GRIPPER: Stream(frame_times, gripper)},
         joint_names=tuple(names), actions=actions, human_actions=human, camera_poses=camera_poses,
         camera_info={"K": K.tolist(), "width": width, "height": height, "camera_frame": CAMERA_FRAME},
         object_boxes=boxes, labels=labels, task=task.task, robot=robot.name)
-    return trial, frames
+    return trial, frames if render else None
 
 
 def _union(items: list[np.ndarray]) -> np.ndarray:

@@ -131,12 +131,12 @@ def _plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, dire
                       **look_at(*look1, torso1))
 
     # -- the person -------------------------------------------------------------------------
-    x_far = float(rng.uniform(1.75, 2.05))
+    x_far = float(rng.uniform(2.1, 2.4))
     y_p = float(handover[1] + rng.uniform(0.0, 0.1))  # right shoulder (their +y side) just left of the gripper
     x_near = float(handover[0] + rng.uniform(0.42, 0.5))
     comes = failure != "no_approach"
     t_walk = t_idle + float(rng.uniform(0.0, 0.4))
-    walk_time = float(rng.uniform(1.0, 1.3))
+    walk_time = float(rng.uniform(1.3, 1.6))
     t_arrive = t_walk + walk_time
     t_contact = max(t_app, t_arrive) + float(rng.uniform(0.1, 0.4))
     obj_at_handover = (np.eye(4) @ translation(*handover) @ HOLD)[:3, 3]
