@@ -197,9 +197,10 @@ def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np
     static = shelf.solids(rng)
     for p in static:
         p.solid.name = "shelf"
-    # The shelf fills the view (the floor is below it, the wall behind it): only its back panel is drawn;
-    # the background colour stands in for the wall around it.
-    planes = [shelf.back_panel(rng)]
+    # The shelf fills the view (the floor is below it, the wall behind it): no room planes are drawn, the
+    # background colour stands in for the wall around it; the books give the image its texture.
+    planes: list = []
+    static.append(shelf.back_panel_solid(rng))
     shelved = []
     for level, z in enumerate(shelf.board_z):
         if level in (2, 3):

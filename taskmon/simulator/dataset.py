@@ -45,8 +45,17 @@ SCENARIOS: dict[str, tuple[Planner, tuple[str, ...]]] = {
 _ROBOTS: dict[str, RobotModel] = {}
 
 
+_TASKS: dict[str, TaskModel] = {}
+
+
 def _task(task: TaskModel | str | Path) -> TaskModel:
-    return task if isinstance(task, TaskModel) else load_task(task)
+    """The task model; a worker process parses each task file once, not once per trial."""
+    if isinstance(task, TaskModel):
+        return task
+    key = str(task)
+    if key not in _TASKS:
+        _TASKS[key] = load_task(task)
+    return _TASKS[key]
 
 
 def scenario_of(task: TaskModel) -> tuple[Planner, tuple[str, ...]]:

@@ -132,18 +132,17 @@ class Renderer:
         colors = np.minimum(colors, 255.0)
         depth = np.einsum("ij,ij->i", rel[idx], rel[idx])
         order = np.lexsort((-depth, faces.layers[idx]))
-        pts_all = np.round(fuv * 16).astype(np.int32)
-        for j in order:
-            k = idx[j]
-            c = colors[j]
-            if all_front[k]:
-                pts = pts_all[k]
-            else:
+        ordered = idx[order]
+        pts_all = np.round(fuv[ordered] * 16).astype(np.int32)
+        fill = cv2.fillConvexPoly
+        for pts, c, k, front_only in zip(pts_all, colors[order].tolist(), ordered.tolist(),
+                                         all_front[ordered].tolist()):
+            if not front_only:
                 poly = _clip_polygon_near(vc[faces.faces[k]])
                 if len(poly) < 3:
                     continue
                 pts = np.round(self._project(poly) * 16).astype(np.int32)
-            cv2.fillConvexPoly(image, pts, (float(c[0]), float(c[1]), float(c[2])), cv2.LINE_8, 4)
+            fill(image, pts, c, cv2.LINE_8, 4)
 
 
 @dataclass
@@ -163,8 +162,10 @@ class FaceSet:
         if cached is not None:
             return cached
         width = max((len(f) for f in solid.faces), default=3)
-        padded = np.array([np.r_[f, np.full(width - len(f), f[-1])] for f in solid.faces], dtype=np.int64
-                          ).reshape(-1, width)
+        padded = np.empty((len(solid.faces), width), dtype=np.int64)
+        for i, f in enumerate(solid.faces):
+            padded[i, :len(f)] = f
+            padded[i, len(f):] = f[-1]
         fs = cls(solid.vertices, padded, solid.normals, solid.centres, solid.colors,
                  np.full(len(solid.faces), solid.layer, dtype=np.int64))
         solid._faceset = fs  # type: ignore[attr-defined]

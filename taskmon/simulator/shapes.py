@@ -31,15 +31,18 @@ class Solid:
     layer: int = NEAR_OBJECTS
 
     def __post_init__(self) -> None:
-        # Face normals and centres in the solid's frame, so a pose moves them without recomputing per face.
-        normals, centres = [], []
-        for f in self.faces:
-            p = self.vertices[f]
-            n = np.cross(p[1] - p[0], p[2] - p[0])
-            normals.append(n / max(float(np.linalg.norm(n)), 1e-12))
-            centres.append(p.mean(axis=0))
-        self.normals = np.array(normals).reshape(-1, 3)
-        self.centres = np.array(centres).reshape(-1, 3)
+        # Face normals and centres in the solid's frame, so a pose moves them without recomputing per face
+        # (vectorised per face length: people and limbs are rebuilt every frame).
+        n_faces = len(self.faces)
+        self.normals = np.zeros((n_faces, 3))
+        self.centres = np.zeros((n_faces, 3))
+        lengths = np.array([len(f) for f in self.faces])
+        for length in np.unique(lengths):
+            idx = np.flatnonzero(lengths == length)
+            p = self.vertices[np.stack([self.faces[i] for i in idx])]
+            n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+            self.normals[idx] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+            self.centres[idx] = p.mean(axis=1)
         self.colors = np.asarray(self.colors, dtype=np.float64).reshape(-1, 3)
 
 

@@ -72,6 +72,13 @@ class Shelf:
                               pose(cx, side * (self.width / 2 + self.board / 2), top / 2)))
         return out
 
+    def back_panel_solid(self, rng: np.random.Generator) -> Placed:
+        """The back panel as a flat box: mostly hidden by books, so drawing it as a face is enough."""
+        top = self.board_z[-1]
+        wood = np.array([165, 120, 78]) * rng.uniform(0.75, 1.1)
+        return Placed(box((0.01, self.width, top), wood, "", FURNITURE),
+                      pose(self.front_x + self.depth - 0.005, 0.0, top / 2))
+
     def back_panel(self, rng: np.random.Generator) -> TexturedPlane:
         top = self.board_z[-1]
         return TexturedPlane(np.array([self.front_x + self.depth, self.width / 2, top]), -Y, -Z, self.width, top,
