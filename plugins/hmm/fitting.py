@@ -27,6 +27,7 @@ class FittedHMM:
     bic: float
     seconds: float
     candidates: dict[int, float]  # n_states -> BIC (one entry when the number was given)
+    iterations: int = 0  # Baum-Welch iterations until convergence (or n_iter)
 
 
 def _n_parameters(k: int, d: int) -> int:
@@ -86,7 +87,7 @@ def fit_gaussian_hmm(sequences: Sequence[np.ndarray], n_states: int, seed: int =
     params.covars = np.maximum(params.covars, min_covar)
     loglik = float(model.score(x, lengths))
     bic = -2.0 * loglik + _n_parameters(k, d) * np.log(len(x))
-    return FittedHMM(params, loglik, float(bic), seconds, {k: float(bic)})
+    return FittedHMM(params, loglik, float(bic), seconds, {k: float(bic)}, int(model.monitor_.iter))
 
 
 def fit_with_bic(sequences: Sequence[np.ndarray], n_states: int | Sequence[int], seed: int = 0,
