@@ -10,12 +10,15 @@ Reports, for the same trials:
 - baseline: encoding the same number of frames of a fixed image with ``write_trial``'s mp4v writer,
   one process: the floor any video-writing simulator pays; ratios are against it.
 and the projected wall time of the issue's target, 100 trials x 150 frames, at the measured write rate.
-The machine may be shared: compare ratios, which are measured back to back in this process.
+The machine may be shared: compare ratios, which are measured back to back in this process, and the
+frames per CPU-second (this process and its workers), which other processes' load barely changes; the
+projection for two idle cores divides the target's frames by twice that rate.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import sys
 import tempfile
@@ -43,10 +46,15 @@ def main(argv: list[str] | None = None) -> int:
     outcomes = plan_outcomes(task, args.trials, 0, 0.5)
     simulate_trial(task, 0, None, size=(w, h))  # warm-up: imports, texture bank
 
-    def timed(fn) -> tuple[float, int]:
-        start = time.perf_counter()
+    def cpu() -> float:
+        own = resource.getrusage(resource.RUSAGE_SELF)
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+    def timed(fn) -> tuple[float, float, int]:
+        start, start_cpu = time.perf_counter(), cpu()
         frames = fn()
-        return time.perf_counter() - start, frames
+        return time.perf_counter() - start, cpu() - start_cpu, frames
 
     def write_run() -> int:
         with tempfile.TemporaryDirectory() as tmp:
@@ -68,19 +76,25 @@ def main(argv: list[str] | None = None) -> int:
         return n_frames
 
     runs: dict[str, list[float]] = {"write": [], "render": [], "sensors": [], "baseline": []}
+    cpu_runs: dict[str, list[float]] = {k: [] for k in runs}
     for _ in range(args.repeats):
         for name, fn in (("baseline", baseline_run), ("write", write_run), ("render", lambda: render_run(True)),
                          ("sensors", lambda: render_run(False))):
-            seconds, frames = timed(fn)
+            seconds, cpu_seconds, frames = timed(fn)
             runs[name].append(frames / seconds)
+            cpu_runs[name].append(frames / max(cpu_seconds, 1e-9))
     print(f"task {args.task}: {args.trials} trials, {n_frames} frames at {w}x{h}, median of {args.repeats} runs")
     base = statistics.median(runs["baseline"])
     for name, label in (("write", f"write ({args.workers} processes)"), ("render", "render (1 process)"),
                         ("sensors", "sensors only (1 process)"), ("baseline", "baseline mp4 encode (1 process)")):
         fps = statistics.median(runs[name])
-        print(f"  {label:34s} {fps:8.0f} frames/s   {fps / base:5.2f} x baseline")
+        cpu_fps = statistics.median(cpu_runs[name])
+        print(f"  {label:34s} {fps:7.0f} frames/s wall  {fps / base:5.2f} x baseline  "
+              f"{cpu_fps:7.0f} frames per CPU-second")
     write_fps = statistics.median(runs["write"])
-    print(f"  projected 100 trials x 150 frames: {15000 / write_fps:.1f} s with {args.workers} processes")
+    write_cpu = statistics.median(cpu_runs["write"])
+    print(f"  100 trials x 150 frames: {15000 / write_fps:.1f} s at the measured wall rate with {args.workers} "
+          f"processes; {15000 / (2 * write_cpu):.1f} s projected on two idle cores")
     return 0
 
 

@@ -7,7 +7,7 @@ description: >
 source: >
   Thesis chapter 6 and the ARMBench Video Defect dataset: actions Pick, MoveDestination, Wait, Place,
   MoveSource (section 6.1.1), per-action crops from the source container, the destination container and the
-  end-effector boxes (Fig. 6.6), defects open and deconstruction (section 3.x); slip and empty grasp are
+  end-effector boxes (Fig. 6.6), defects open and deconstruction (section 3.3); slip and empty grasp are
   added for a two-finger gripper. Class ids 1-3 match the ARMBench loader's labels. Simulated by
   `taskmon simulate --task armbench_pick_place` (all modes except multi_pick).
 robot:
