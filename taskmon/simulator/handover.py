@@ -121,7 +121,7 @@ def _plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, dire
     handover = np.array([rng.uniform(0.64, 0.72), -0.14 + rng.uniform(-0.04, 0.04), rng.uniform(0.98, 1.06)])
     tuck = (0.40, -0.30, 0.84 + torso0)
     look0 = np.array([1.9, -0.1, 0.95])
-    look1 = handover + np.array([0.35, 0.05, 0.05])
+    look1 = handover + np.array([0.35, 0.05, -0.15])  # hands and object, and the floor where it would fall
     hold = width / 2
     fingers0 = hold if r2h else 0.045
     traj = JointTrajectory(names, {"torso_lift_joint": torso0, **reach(*tuck, torso0), **_fingers(fingers0),
