@@ -153,7 +153,7 @@ def test_projected_body_mask_matches_the_rendered_body() -> None:
         body = v["body"]
         assert body is not None and body.mask.any()
         # pixels the renderer coloured as body: where the frame differs from the scene without the robot
-        rendered = np.abs(clean.frames[i].astype(np.int16) - bare.frames[i].astype(np.int16)).sum(axis=2) > 0
+        rendered = np.abs(clean.frames[i].astype(np.int16) - bare.frames[i].astype(np.int16)).sum(axis=2) > 40  # anti-aliased rims count half
         iou = (body.mask & rendered).sum() / (body.mask | rendered).sum()
         assert iou > 0.9, (i, iou)
         if i > 0:

@@ -84,9 +84,11 @@ class OpticalFlowFeature(Feature):
         if previous is not None:
             key = digest("flow", repr(self.settings), grey, previous)
             stored = MEMO.get(key)
-            flow = stored.astype(np.float32) if stored is not None else self.engine(grey, previous)
             if stored is None:
-                MEMO.put(key, flow.astype(np.float16))
+                # float16 always (memo or not), so a replay gives the same numbers as the first pass
+                stored = self.engine(grey, previous).astype(np.float16)
+                MEMO.put(key, stored)
+            flow = stored.astype(np.float32)
         self._previous = grey
         frame = FlowFrame(grey=grey, previous_grey=previous, flow=flow)
         frame.memo["key"] = key
@@ -164,9 +166,11 @@ class BodyProjectionFeature(Feature):
                                             return_mask=True)
         # projection's flow points t-1 -> t at pixels of t; ours is backward (towards t-1)
         raw = mask8 > 0
-        body = BodyFrame(mask=self._dilated(raw), flow=-forward, source="urdf")
-        MEMO.put(key, (np.packbits(body.mask), np.packbits(raw), body.flow[raw].astype(np.float16)))
-        return body
+        values = (-forward[raw]).astype(np.float16)  # float16 always, as the memo stores it
+        flow = np.zeros_like(forward)
+        flow[raw] = values.astype(np.float32)
+        MEMO.put(key, (np.packbits(self._dilated(raw)), np.packbits(raw), values))
+        return BodyFrame(mask=self._dilated(raw), flow=flow, source="urdf")
 
 
 class ExpectedCameraMotionFeature(Feature):

@@ -30,10 +30,13 @@ class FlowConfig:
     preset: str = "fast"
     equalize: bool = True
     width: int = 320  # working width; frames wider than this are downscaled (0 = native)
+    # DIS pyramid level the flow stops at: the presets stop at 2 (a quarter of the resolution), which
+    # misses small moving objects (a falling book); 1 costs about 3x more and sees them. -1: the preset's.
+    finest_scale: int = 1
 
     @classmethod
     def from_mapping(cls, config: Mapping[str, Any]) -> FlowConfig:
-        known = {k: config[k] for k in ("method", "preset", "equalize", "width") if k in config}
+        known = {k: config[k] for k in ("method", "preset", "equalize", "width", "finest_scale") if k in config}
         out = cls(**known)
         if out.method not in ("dis", "farneback", "tvl1"):
             raise TaskmonError(f"features.flow.method: unknown flow method {out.method!r} (dis, farneback, tvl1)")
@@ -69,6 +72,8 @@ class FlowEngine:
         self._impl: Any = None
         if config.method == "dis":
             self._impl = cv2.DISOpticalFlow_create(DIS_PRESETS[config.preset])
+            if config.finest_scale >= 0:
+                self._impl.setFinestScale(int(config.finest_scale))
         elif config.method == "tvl1":
             self._impl = cv2.optflow.DualTVL1OpticalFlow_create()
 

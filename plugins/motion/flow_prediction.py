@@ -62,7 +62,7 @@ class FlowPredictionDetector(Detector):
     def default_config(cls) -> dict[str, Any]:
         return {"model": "punet", "variant": "masked", "preset": "small", "A": 5, "B": 4, "M": 1,
                 "size": 64, "seed": 0, "max_train_pairs": 20000, "network": {},
-                "threads": 1}
+                "threads": 1, "train_threads": 1}
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:
@@ -126,7 +126,18 @@ class FlowPredictionDetector(Detector):
 
     def fit_sequences(self, seqs: Sequence[np.ndarray], rng: np.random.Generator,
                       progress: ProgressCallback | None = None, time_budget_s: float | None = None) -> None:
-        """Train on per-trial sequences of network inputs (what :meth:`sequences` returns)."""
+        """Train on per-trial sequences of network inputs (what :meth:`sequences` returns).
+
+        ``train_threads`` (default 1) fixes the float summation order of the
+        convolutions, so the same seed gives bit-identical weights; 0 uses
+        torch's default thread count (faster on an idle machine, not
+        bit-reproducible).
+        """
+        with _torch_threads(int(self.config["train_threads"])):
+            self._train(seqs, rng, progress, time_budget_s)
+
+    def _train(self, seqs: Sequence[np.ndarray], rng: np.random.Generator,
+               progress: ProgressCallback | None, time_budget_s: float | None) -> None:
         import time
 
         cfg = self.network_config

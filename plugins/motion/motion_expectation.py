@@ -69,8 +69,9 @@ class MotionExpectationDetector(Detector):
         return {
             "bins": 10,
             "whole_image": True,
+            "whole_image_weight": 0.8,
             "moving_px": 0.5,  # per-pixel residual below this is noise
-            "floor_px": 0.05,  # added to spreads so a perfectly still nominal region does not divide by 0
+            "floor_px": 0.02,  # added to spreads so a perfectly still nominal region does not divide by 0
             "missing_weight": 1.0,
             "compensate_camera": True,
             "smooth": 0.5,  # EMA factor on the per-frame magnitude (0 = none)
@@ -242,7 +243,7 @@ class MotionExpectationDetector(Detector):
         best: tuple[float, str] | None = None
         per_region: dict[str, float] = {}
         action = context.action.name or f"action {context.action.id}"
-        for name, _, mode in self._regions(context.action.id):
+        for name, roi, mode in self._regions(context.action.id):
             if name not in stats or (int(context.action.id), name) not in self.stats:
                 continue
             learned = self.stats[(int(context.action.id), name)]
@@ -258,11 +259,13 @@ class MotionExpectationDetector(Detector):
                                         f"action; nominal {mean[MAG]:.2f} +- {std[MAG]:.2f} px/frame, "
                                         f"{mean[MOVING]:.0%} moving"))]
             if mode in ("some", "both"):
-                spread_c = std[CUM] + floor * (b + 1) + 0.1 * abs(mean[CUM])
+                spread_c = std[CUM] + 0.15 * abs(mean[CUM]) + 1e-3
                 z_miss = float(self.config["missing_weight"]) * (mean[CUM] - value[CUM]) / spread_c
                 candidates.append((z_miss, (f"missing motion in region '{name}' during '{action}': "
                                             f"{value[CUM]:.1f} px accumulated by {progress:.0%} of the action, "
                                             f"nominal {mean[CUM]:.1f} +- {std[CUM]:.1f}")))
+            if roi is None:  # the whole image backs up the task's own regions, which name the place better
+                candidates = [(z * float(self.config["whole_image_weight"]), text) for z, text in candidates]
             for z, sentence in candidates:
                 per_region[name] = max(per_region.get(name, -np.inf), float(z))
                 if best is None or z > best[0]:

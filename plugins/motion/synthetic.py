@@ -108,7 +108,7 @@ def synthetic_trial(task: TaskModel, n_frames: int = 90, seed: int = 0, events: 
         if events.push_at is not None and events.push_at <= i < events.push_at + 8:
             # a push rotates the head a little without the encoders seeing it
             k = np.sin(np.pi * (i - events.push_at) / 8)
-            angle = k * events.push_px / K[0, 0]
+            angle = k * events.push_px * (cam.width / 320.0) / K[0, 0]
             Rz = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
             true_pose[:3, :3] = pose[:3, :3] @ Rz
             anomalous[i] = True
@@ -116,15 +116,20 @@ def synthetic_trial(task: TaskModel, n_frames: int = 90, seed: int = 0, events: 
         H = wall_homography(K, true_pose, tex.shape[0])
         img = cv2.warpPerspective(tex, H, (cam.width, cam.height), flags=cv2.INTER_LINEAR,
                                   borderMode=cv2.BORDER_REFLECT)
+        u = cam.width / 320.0  # drawings scale with the image
         if events.fall_at is not None and i >= events.fall_at:
             k = i - events.fall_at
-            y = int(20 + 0.6 * k * k)
-            if y < cam.height + 20:
-                cv2.rectangle(img, (200, y - 20), (240, y + 20), (200, 40, 40), -1)
+            y = int(u * (20 + 0.6 * k * k))
+            if y < cam.height + 20 * u:
+                cv2.rectangle(img, (int(200 * u), int(y - 20 * u)), (int(240 * u), int(y + 20 * u)), (200, 40, 40), -1)
                 anomalous[i] = True
         if events.hand_at is not None and i >= events.hand_at:
-            x = int(min(90, 3 * (i - events.hand_at)))
-            cv2.ellipse(img, (x, cam.height // 2), (30, 18), 0, 0, 360, (220, 180, 150), -1)
+            # the hand rises into the left third of the view (vertically: the head pans horizontally)
+            y = int(cam.height - u * min(130, 4 * (i - events.hand_at)))
+            for ring, colour in enumerate(((220, 180, 150), (120, 80, 60), (230, 200, 170), (90, 60, 40))):
+                k = 1.0 - 0.25 * ring  # concentric rings: texture the flow can follow
+                cv2.ellipse(img, (int(50 * u), y), (max(int(18 * u * k), 1), max(int(30 * u * k), 1)), 0, 0, 360,
+                            colour, -1)
         body = project_body(model, q, true_pose, K, cam.width, cam.height)
         for p in body.polygons:
             cv2.fillConvexPoly(img, np.round(p.points * 16).astype(np.int32), colors[p.geometry], cv2.LINE_AA, 4)

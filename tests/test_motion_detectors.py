@@ -1,0 +1,122 @@
+"""Motion detectors on the synthetic scene: e_c, e_b, flow prediction, motion expectations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from taskmon_plugins.motion.body_residual import BodyResidualDetector
+from taskmon_plugins.motion.camera_residual import CameraResidualDetector
+from taskmon_plugins.motion.flow_prediction import FlowPredictionDetector
+from taskmon_plugins.motion.motion_expectation import MotionExpectationDetector
+from taskmon_plugins.motion.punet import ProbabilisticUNet, PUNetConfig
+from taskmon_plugins.motion.synthetic import SceneEvents, synthetic_task, synthetic_trial
+
+from taskmon.detectors.contract import Detector, replay
+
+TINY_NET = {"filters": [4, 8], "convs_per_block": 1, "head_layers": 2, "epochs": 2, "batch": 16}
+
+
+@pytest.fixture(scope="module")
+def task():
+    return synthetic_task(160, 120)  # small frames keep the suite fast
+
+
+@pytest.fixture(scope="module")
+def nominal(task):
+    return [synthetic_trial(task, 60, seed=s, events=SceneEvents(hand_at=36)) for s in range(3)]
+
+
+def _values(detector: Detector, trial) -> np.ndarray:
+    return np.array([np.nan if s is None else (s.value if hasattr(s, "value") else float(s))
+                     for _, s in replay(detector, trial)])
+
+
+def test_kinematic_flags() -> None:
+    assert CameraResidualDetector.kinematic and BodyResidualDetector.kinematic
+    assert not FlowPredictionDetector.kinematic and not MotionExpectationDetector.kinematic
+
+
+def test_camera_residual_rises_on_a_push_and_stays_low_otherwise(task) -> None:
+    detector = CameraResidualDetector(task)
+    calm = _values(detector, synthetic_trial(task, 50, seed=4, events=SceneEvents(hand_at=None)))
+    pushed = _values(detector, synthetic_trial(task, 50, seed=4, events=SceneEvents(push_at=20, hand_at=None)))
+    assert np.isnan(calm[0])
+    assert np.nanmax(calm) < 0.5
+    assert np.nanmax(pushed[20:28]) > 3 * np.nanmax(calm)
+    np.testing.assert_allclose(pushed[:20], calm[:20])  # before the push nothing differs
+
+
+def test_body_residual_sees_the_push_in_the_body_motion(task) -> None:
+    detector = BodyResidualDetector(task)
+    calm = _values(detector, synthetic_trial(task, 40, seed=5, events=SceneEvents(hand_at=None)))
+    pushed = _values(detector, synthetic_trial(task, 40, seed=5, events=SceneEvents(push_at=20, hand_at=None)))
+    assert np.nanmax(pushed[20:28]) > np.nanmax(calm[20:28]) + 0.5
+
+
+def test_unet_loss_falls_on_tiny_data() -> None:
+    torch.manual_seed(0)
+    net = ProbabilisticUNet(PUNetConfig(filters=[4, 8], convs_per_block=1, head_layers=2))
+    x = torch.zeros(16, 2, 16, 16)
+    x[:, 0, 4:8, 4:8] = 0.3
+    y = torch.roll(x, 2, dims=3)
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(60):
+        mse, kl = net.loss(x, y)
+        loss = mse + 10.0 * kl / y[0].numel()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.5 * losses[0]
+
+
+def test_flow_prediction_is_deterministic_with_a_seed_and_survives_save_load(task, nominal, tmp_path) -> None:
+    config = {"variant": "masked", "network": TINY_NET, "seed": 3, "M": 2}
+    probe = synthetic_trial(task, 30, seed=9, events=SceneEvents(fall_at=12, hand_at=None))
+    first = FlowPredictionDetector(task, config)
+    first.fit(nominal[:2])
+    second = FlowPredictionDetector(task, config)
+    second.fit(nominal[:2])
+    a, b = _values(first, probe), _values(second, probe)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, _values(first, probe))  # scoring twice: same numbers
+    first.save(tmp_path / "fp")
+    loaded = FlowPredictionDetector.load(tmp_path / "fp", task)
+    np.testing.assert_allclose(_values(loaded, probe), a, rtol=1e-5)
+    assert len(first.train_losses) == 2
+
+
+def test_copy_baseline_flags_a_falling_object(task) -> None:
+    detector = FlowPredictionDetector(task, {"model": "copy", "variant": "masked"})
+    calm = _values(detector, synthetic_trial(task, 40, seed=6, events=SceneEvents(hand_at=None)))
+    fall = _values(detector, synthetic_trial(task, 40, seed=6, events=SceneEvents(fall_at=15, hand_at=None)))
+    assert np.nanmax(fall[15:35]) > 2 * np.nanmax(calm[15:35])
+
+
+def test_motion_expectation_flags_missing_and_unexpected_motion(task, nominal, tmp_path) -> None:
+    detector = MotionExpectationDetector(task)
+    detector.fit(nominal)
+    detector.calibrate(nominal, target_fpr=0.0)  # threshold: the largest nominal score
+    detector.save(tmp_path / "me")
+    detector = MotionExpectationDetector.load(tmp_path / "me", task)
+    calm = synthetic_trial(task, 60, seed=7, events=SceneEvents(hand_at=36))
+    nobody = synthetic_trial(task, 60, seed=7, events=SceneEvents(hand_at=None))
+    scores_calm = list(replay(detector, calm))
+    scores_nobody = list(replay(detector, nobody))
+    # late in hand_over the hand should have come: missing motion in the 'hand' region
+    late = slice(57, 60)  # by the end of the action
+    calm_late = np.array([s.value for _, s in scores_calm[late]])
+    nobody_late = np.array([s.value for _, s in scores_nobody[late]])
+    threshold = detector.calibration.default.threshold
+    assert (nobody_late > threshold).all() and not (calm_late > threshold).any()
+    sentence = scores_nobody[-1][1].evidence
+    assert "missing motion" in sentence and "'hand'" in sentence and "'hand_over'" in sentence
+    falling = synthetic_trial(task, 60, seed=7, events=SceneEvents(fall_at=10, hand_at=36))
+    scores_fall = list(replay(detector, falling))
+    fall = np.array([s.value for _, s in scores_fall[12:25]])
+    calm_early = np.array([s.value for _, s in scores_calm[12:25]])
+    assert fall.max() > threshold and not (calm_early > threshold).any()
+    worst = max(scores_fall[12:25], key=lambda item: item[1].value)[1]
+    assert "unexpected motion" in worst.evidence and "'reach'" in worst.evidence
