@@ -104,6 +104,7 @@ class HMMDetector(Detector):
             "sigma_floor": 0.05,
             "cv_folds": 5,
             "margin": 0.25,  # calibrated thresholds are raised by this fraction
+            "calibrate_with_training": True,  # add the training trials' cross-validated maxima to calibration
             "occupancy": True,
             "occupancy_margin": 0.5,
             "occupancy_slack_s": 1.0,
@@ -380,7 +381,9 @@ class HMMDetector(Detector):
         anywhere in a nominal execution is one false positive), which is what
         an operator experiences; a per-frame quantile would alarm in nearly
         every trial. Trials the detector was fitted on contribute their
-        cross-validated scores. With few executions the empirical quantile is
+        cross-validated scores; with ``calibrate_with_training`` (default)
+        they are used beside the given trials, because a validation split of
+        two or three trials alone says little about the tail. With few executions the empirical quantile is
         the maximum, so the threshold is the larger of it and a normal fit
         (mean + z_(1-fpr) sd of the maxima), raised by ``margin``.
         """
@@ -392,11 +395,14 @@ class HMMDetector(Detector):
             return self.calibration
         maxima: dict[int, list[float]] = {}
         medians: dict[int, list[float]] = {}
+        given = {t.name for t in nominal_trials}
+        extra = sorted(self.oof_maxima) if self.config["calibrate_with_training"] else []
+        for name in [*extra, *(n for n in given if n in self.oof_maxima and n not in extra)]:
+            for a, values in self.oof_maxima[name].items():
+                maxima.setdefault(a, []).extend(values)
+                medians.setdefault(a, []).append(self.oof_frame_median.get(a, 0.0))
         for trial in nominal_trials:
             if trial.name in self.oof_maxima:
-                for a, values in self.oof_maxima[trial.name].items():
-                    maxima.setdefault(a, []).extend(values)
-                    medians.setdefault(a, []).append(self.oof_frame_median.get(a, 0.0))
                 continue
             for a, values in self._trial_scores(trial).items():
                 for run in values:

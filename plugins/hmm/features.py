@@ -67,9 +67,15 @@ class FeatureLayout:
 
 
 def flow_statistics(value: Any) -> np.ndarray | None:
-    """Mean, 95th percentile and maximum magnitude of a dense flow field (H, W, 2); None otherwise."""
+    """Mean, 95th percentile and maximum magnitude of a dense flow field (H, W, 2); None otherwise.
+
+    Accepts the field itself, a mapping with a ``flow`` entry, or an object with a ``flow``
+    attribute (the motion plugin's FlowFrame), so the HMM needs no import of another plugin.
+    """
     if isinstance(value, Mapping):
         value = value.get("flow")
+    elif value is not None and not isinstance(value, np.ndarray):
+        value = getattr(value, "flow", None)
     if not isinstance(value, np.ndarray) or value.ndim != 3 or value.shape[-1] != 2:
         return None
     magnitude = np.hypot(value[..., 0], value[..., 1])
