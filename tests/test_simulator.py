@@ -175,7 +175,8 @@ def test_hand_never_enters_the_handover_region_without_approach(task: str) -> No
         trial = simulate_trial(task, seed, failure, size=(160, 120), video=False)
         interact = [i for i, a in enumerate(trial.actions) if a == 2]
         region = trial.object_boxes["end_effector"][interact[0]]  # the gripper as the interaction starts
-        met = any(_boxes_meet(trial.object_boxes["hand"][i], region) for i in range(trial.n_frames))
+        # while the robot interacts its camera holds still, so the region stays where the handover happens
+        met = any(_boxes_meet(trial.object_boxes["hand"][i], region) for i in interact)
         assert met == expect, failure
         if failure == "no_approach":
             assert set(trial.human_actions.tolist()) == {0}  # idle throughout
