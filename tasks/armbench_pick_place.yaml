@@ -84,7 +84,7 @@ actions:
     rois:
       - {name: destination, objects: [destination_container, end_effector], axis: x, margin: 8}
     motions:
-      camera: static
+      camera: any
     expectations:
       - name: released
         signal: gripper

@@ -44,7 +44,7 @@ actions:
     motions:
       camera: moving
       scene:
-        - {roi: handover, expected: any}
+        - {roi: handover, expected: some}
     expectations:
       - name: gripper_open_approach
         signal: gripper

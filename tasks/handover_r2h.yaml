@@ -45,7 +45,7 @@ actions:
     motions:
       camera: moving
       scene:
-        - {roi: handover, expected: any}
+        - {roi: handover, expected: some}
     expectations:
       - name: carrying_object
         signal: wrench.fz

@@ -17,6 +17,7 @@ same direction (t-1 -> t): the point at x in frame t came from x - flow.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import cv2
@@ -51,7 +52,12 @@ class BodyProjection:
 
     @property
     def order(self) -> list[int]:
+        """Geometry indices far to near (the painting order)."""
         return [p.geometry for p in self.polygons]
+
+    def __iter__(self) -> Iterator[object]:
+        """Unpacks as ``mask, polygons, order``."""
+        return iter((self.mask, self.polygons, self.order))
 
 
 def _camera_vertices(model: RobotModel, q: np.ndarray, camera_pose: np.ndarray) -> list[np.ndarray]:
