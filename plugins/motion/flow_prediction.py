@@ -3,7 +3,7 @@
 Models: ``punet`` (probabilistic U-Net, :mod:`.punet`; ``preset: thesis``
 gives the reference network, the default ``small`` fits the online budget)
 and ``copy`` (the prediction is the previous flow frame, the thesis'
-baseline). Inputs are 64x64 flow frames (centre crop, resize, the thesis
+baseline). Inputs are 64x64 (thesis preset; 32x32 with the small default) flow frames (centre crop, resize, the thesis
 encoding shifted to [-0.5, 0.5]) of one of four variants: ``plain``,
 ``registered`` (camera motion removed), ``masked`` (robot body zeroed),
 ``masked_registered``.
@@ -61,7 +61,7 @@ class FlowPredictionDetector(Detector):
     @classmethod
     def default_config(cls) -> dict[str, Any]:
         return {"model": "punet", "variant": "masked", "preset": "small", "A": 5, "B": 4, "M": 1,
-                "size": 64, "seed": 0, "max_train_pairs": 20000, "network": {},
+                "size": None, "seed": 0, "max_train_pairs": 6000, "network": {}, "max_train_s": 600,
                 "threads": 1, "train_threads": 1}
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
@@ -80,6 +80,8 @@ class FlowPredictionDetector(Detector):
                                f"small or thesis")
         self.network_config = PUNetConfig.from_mapping({**preset, **dict(self.config.get("network") or {})})
         self.features = VARIANT_FEATURES[variant]  # type: ignore[misc]  # what this instance reads
+        # input size: the thesis' 64x64 with its network, 32x32 with the small default
+        self.size = int(self.config["size"] or (64 if self.config["preset"] == "thesis" else 32))
         self.A, self.B, self.M = int(self.config["A"]), int(self.config["B"]), int(self.config["M"])
         if self.config["model"] == "copy":
             self.A, self.B = 1, 0
@@ -97,7 +99,7 @@ class FlowPredictionDetector(Detector):
         flow = flow_variant(cache, str(self.config["variant"]))
         if flow is None:
             return None
-        return to_network_input(flow, int(self.config["size"]))
+        return to_network_input(flow, self.size)
 
     def sequences(self, trials: Sequence[Trial]) -> list[np.ndarray]:
         """Per trial, the (T, 2, S, S) float16 network inputs of every frame (frame 0 duplicates frame 1)."""
@@ -122,7 +124,7 @@ class FlowPredictionDetector(Detector):
         torch.manual_seed(int(self.config["seed"]))
         rng = np.random.default_rng(int(self.config["seed"]))
         seqs = self.sequences(trials)
-        self.fit_sequences(seqs, rng, progress)
+        self.fit_sequences(seqs, rng, progress, time_budget_s=float(self.config["max_train_s"] or 0) or None)
 
     def fit_sequences(self, seqs: Sequence[np.ndarray], rng: np.random.Generator,
                       progress: ProgressCallback | None = None, time_budget_s: float | None = None) -> None:

@@ -8,9 +8,10 @@ the predicted flow. Training minimises reconstruction MSE + beta * KL(posterior
 || prior); at test time latents come from the prior, with fixed noise so
 scores are reproducible.
 
-:data:`THESIS` holds the reference settings; :data:`SMALL` (the default) is
-about 100 times cheaper, trains on a CPU in a minute or two and predicts a
-frame in a few milliseconds, which the online budget needs.
+:data:`THESIS` holds the reference settings (64x64 inputs); :data:`SMALL`
+(the default, with 32x32 inputs in the detector) is about 100 times
+cheaper, trains on two CPU cores in minutes and predicts a frame in a few
+milliseconds, which the online budget needs.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from torch.nn import functional as F
 class PUNetConfig:
     filters: list[int] = field(default_factory=lambda: [8, 16, 32])
     latent: int = 6
-    convs_per_block: int = 2
+    convs_per_block: int = 1
     head_layers: int = 3
     in_channels: int = 2
     beta: float = 10.0
@@ -36,7 +37,7 @@ class PUNetConfig:
     lr: float = 1e-3
     lr_decay: float = 0.999  # per epoch, exponential
     batch: int = 64
-    epochs: int = 12
+    epochs: int = 8
 
     @classmethod
     def from_mapping(cls, config: Mapping[str, Any]) -> PUNetConfig:

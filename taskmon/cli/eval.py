@@ -258,7 +258,7 @@ def run(args: argparse.Namespace) -> int:
                "n_anomalous_frames": int(sum(int(lab.sum()) for lab in data.labels)),
                "detectors": list(data.names), "plots": plots, **metrics}
     (out / "metrics.json").write_text(json.dumps(_json_safe(summary), indent=1), encoding="utf-8")
-    arrays: dict[str, np.ndarray] = {"labels": np.concatenate(data.labels),
+    arrays: dict[str, np.ndarray] = {"labels": np.concatenate(data.labels), "trial_names": np.array(data.trials),
                                      "trial_index": np.concatenate([np.full(len(lab), i) for i, lab in
                                                                     enumerate(data.labels)])}
     for key in [*data.names, FUSED]:
