@@ -89,14 +89,17 @@ def trial_rng(seed: int, index: int) -> np.random.Generator:
 
 def simulate_trial(task: TaskModel | str | Path, rng: np.random.Generator | int = 0, failure: str | None = None,
                    size: tuple[int, int] | None = None, fps: float | None = None, name: str = "trial",
-                   video: bool = True) -> Trial:
+                   video: bool = True, keep_frames: bool | None = None) -> Trial:
     """One simulated trial in memory, frames included (``video`` False: no images are drawn, which is
-    much faster; every other array is identical to the one with video).
+    much faster; every other array is identical to the one with video). ``keep_frames=False`` is
+    the older spelling of ``video=False``.
 
     ``failure`` is None (nominal) or a failure mode name of the task that the
     simulator produces (:func:`simulated_failures`); ``size`` is (width,
     height), default the task camera's; ``fps`` defaults to the camera's.
     """
+    if keep_frames is not None:
+        video = video and keep_frames
     trial, _ = _simulate(task, rng, failure, size, fps, name, keep_frames=True, render=video)
     return trial
 
