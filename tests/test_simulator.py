@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from taskmon.errors import TaskmonError
-from taskmon.robot import RobotModel, project_body, project_points
+from taskmon.robot import RobotModel, expected_body_flow, project_body, project_points
 from taskmon.simulator import simulate_dataset, simulate_trial, simulated_failures
 from taskmon.simulator.dataset import plan_outcomes
 from taskmon.task import load_task
@@ -218,3 +218,26 @@ def test_errors_are_clear() -> None:
         simulate_trial("bookshelf_place", 0, "no_such_failure", size=SMALL, video=False)
     with pytest.raises(TaskmonError, match="no scenario"):
         simulate_trial("vt_grasp", 0, None, size=SMALL, video=False)
+
+
+def test_rendered_body_moves_as_the_expected_body_flow_predicts(robot: RobotModel) -> None:
+    """Optical flow measured on the rendered frames follows the URDF projection's expected flow."""
+    trial = simulate_trial("bookshelf_place", 2, None, size=(160, 120))
+    K = np.array(trial.camera_info["K"])
+    q = robot.configurations(trial.per_frame(JOINT_POSITIONS), trial.joint_names)
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    expected, observed = [], []
+    for i in range(2, trial.n_frames, 3):
+        g0, g1 = (cv2.cvtColor(trial.frames[k], cv2.COLOR_RGB2GRAY) for k in (i - 1, i))
+        flow, mask = expected_body_flow(robot, q[i - 1], q[i], trial.camera_poses[i - 1], trial.camera_poses[i], K,
+                                        (160, 120), return_mask=True)
+        inner = cv2.erode((mask > 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        if inner.sum() < 50:
+            continue
+        expected.append(np.median(flow[inner], axis=0))
+        observed.append(np.median(dis.calc(g0, g1, None)[inner], axis=0))
+    expected, observed = np.array(expected), np.array(observed)
+    assert len(expected) > 30
+    for k in range(2):
+        assert np.corrcoef(expected[:, k], observed[:, k])[0, 1] > 0.85
+    assert np.median(np.abs(expected - observed)) < 0.6
