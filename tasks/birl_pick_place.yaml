@@ -163,7 +163,7 @@ detectors:
       # gripper's closing time differ between recording days (docs/hmm.md shows the numbers).
       signals: [wrench_hp]
       n_states: 5
-      margin: 1.0          # thresholds allow twice the held-out nominal spread (cross-day allowance)
+      margin: 1.25   # threshold 2.25x as far above the nominal median as held-out nominal maxima (other days)
       actions: [approach, grasp, lift, carry, place]   # idle is not part of the task's failure modes
   - type: predicate_chain   # Markov chain per action over its expectations' predicates (Hegemann et al.)
 fusion:
