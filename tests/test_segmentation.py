@@ -34,32 +34,34 @@ def _one_torch_thread():
 
 def _network(causal: bool, seed: int = 0) -> MSTCN:
     torch.manual_seed(seed)
-    net = MSTCN(NetworkShape(video_dim=5, wrench_dim=6, gripper_dim=1, heads={"outcome": 4, "human": 3},
+    net = MSTCN(NetworkShape(video_dim=5, wrench_dim=6, gripper_dim=1, joints_dim=3, heads={"outcome": 4, "human": 3},
                              stages=2, layers=5, channels=8, causal=causal))
     # non-trivial batch-norm statistics, so that folding them is tested too
-    for bn in (net.wrench.bn1, net.wrench.bn2, net.gripper.bn1, net.gripper.bn2):
+    for bn in (net.wrench.bn1, net.wrench.bn2, net.gripper.bn1, net.gripper.bn2, net.joints.bn1, net.joints.bn2):
         bn.running_mean.uniform_(-0.5, 0.5)
         bn.running_var.uniform_(0.5, 2.0)
     return net.eval()
 
 
-def _inputs(t: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _inputs(t: int, seed: int) -> tuple[torch.Tensor, ...]:
     g = torch.Generator().manual_seed(seed)
-    return torch.randn(1, 5, t, generator=g), torch.randn(1, 6, t, generator=g), torch.randn(1, 1, t, generator=g)
+    return (torch.randn(1, 5, t, generator=g), torch.randn(1, 6, t, generator=g), torch.randn(1, 1, t, generator=g),
+            torch.randn(1, 3, t, generator=g))
 
 
 @pytest.mark.parametrize("causal", [True, False])
 def test_causal_outputs_do_not_see_the_future(causal):
     net = _network(causal)
-    video, wrench, gripper = _inputs(60, 1)
+    video, wrench, gripper, joints = _inputs(60, 1)
     cut = 30
-    video2, wrench2, gripper2 = video.clone(), wrench.clone(), gripper.clone()
+    video2, wrench2, gripper2, joints2 = video.clone(), wrench.clone(), gripper.clone(), joints.clone()
     video2[..., cut + 1:] += 5.0
     wrench2[..., cut + 1:] -= 3.0
     gripper2[..., cut + 1:] = 1.0
+    joints2[..., cut + 1:] *= -1.0
     with torch.no_grad():
-        a = net(video, wrench, gripper)[-1]
-        b = net(video2, wrench2, gripper2)[-1]
+        a = net(video, wrench, gripper, joints=joints)[-1]
+        b = net(video2, wrench2, gripper2, joints=joints2)[-1]
     same = all(torch.allclose(a[h][..., :cut + 1], b[h][..., :cut + 1], atol=1e-6) for h in a)
     assert same == causal  # the offline network does look ahead, the causal one never
     assert not torch.allclose(a["outcome"][..., cut + 1:], b["outcome"][..., cut + 1:])
@@ -67,14 +69,14 @@ def test_causal_outputs_do_not_see_the_future(causal):
 
 def test_streaming_equals_the_full_causal_forward():
     net = _network(True)
-    video, wrench, gripper = _inputs(80, 2)
+    video, wrench, gripper, joints = _inputs(80, 2)
     with torch.no_grad():
-        full = net(video, wrench, gripper)[-1]
+        full = net(video, wrench, gripper, joints=joints)[-1]
     stream = CausalStream(net)
     for _ in range(2):  # reset really forgets the previous trial
         stream.reset()
-        steps = [stream.step(video[0, :, t].numpy(), wrench[0, :, t].numpy(), gripper[0, :, t].numpy())
-                 for t in range(80)]
+        steps = [stream.step(video[0, :, t].numpy(), wrench[0, :, t].numpy(), gripper[0, :, t].numpy(),
+                             joints[0, :, t].numpy()) for t in range(80)]
         for head in full:
             expected = torch.softmax(full[head][0], dim=0).T.numpy()
             np.testing.assert_allclose(np.stack([s[head] for s in steps]), expected, atol=1e-5)

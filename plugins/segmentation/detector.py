@@ -86,7 +86,7 @@ class SegmentationDetector(Detector):
             if self._runner is None:
                 raise PluginError("segmentation detector: not trained (run taskmon fit first)")
         obs = context.observation
-        out = self._runner.step(obs.frame, obs.wrench, obs.gripper, self.task.robot.name)
+        out = self._runner.step(obs.frame, obs.wrench, obs.gripper, self.task.robot.name, obs.joint_positions)
         details: dict[str, Any] = {}
         if "human" in out:
             name, p = self._record_human(out["human"], context)

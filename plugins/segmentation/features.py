@@ -332,10 +332,10 @@ def dataset_features(trial: Trial, modality: str) -> np.ndarray | None:
 # -- sensors ------------------------------------------------------------------------------
 def sensor_arrays(trial: Trial) -> tuple[np.ndarray | None, np.ndarray | None]:
     """(wrench (M, 6), gripper (M, 1)) at the frame times, NaN held from the last reading (0 before any)."""
-    return _filled(trial.per_frame(WRENCH)), _filled(trial.per_frame(GRIPPER))
+    return held_readings(trial.per_frame(WRENCH)), held_readings(trial.per_frame(GRIPPER))
 
 
-def _filled(values: np.ndarray | None) -> np.ndarray | None:
+def held_readings(values: np.ndarray | None) -> np.ndarray | None:
     if values is None:
         return None
     out = np.array(values, dtype=np.float64)

@@ -32,6 +32,7 @@ from taskmon_plugins.segmentation.features import (
     Standardiser,
     cached_features,
     dataset_features,
+    held_readings,
     make_encoder,
     sensor_arrays,
 )
@@ -40,7 +41,7 @@ from taskmon_plugins.segmentation.streaming import CausalStream
 
 from taskmon.errors import PluginError, TrialError
 from taskmon.task.model import TaskModel
-from taskmon.trial.trial import Trial, action_segments
+from taskmon.trial.trial import JOINT_POSITIONS, Trial, action_segments
 
 IGNORE = -100
 
@@ -80,6 +81,7 @@ class Sample:
     video: np.ndarray  # (T, Dv) standardised
     wrench: np.ndarray | None  # (T, 6) standardised
     gripper: np.ndarray | None  # (T, 1)
+    joints: np.ndarray | None  # (T, J) standardised joint positions
     targets: dict[str, np.ndarray]  # head -> (T,) class index or IGNORE
     robot_actions: np.ndarray | None  # (T,) action ids (for variant A)
 
@@ -118,9 +120,10 @@ class SegmentationModel:
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None) -> None:
         self.task = task
         self.config = {**DEFAULTS, **dict(config or {})}
-        unknown = set(self.config["modalities"]) - {"rgb", "flow", "wrench", "gripper"}
+        unknown = set(self.config["modalities"]) - {"rgb", "flow", "wrench", "gripper", "joints"}
         if unknown:
-            raise PluginError(f"segmentation: unknown modalities {sorted(unknown)} (rgb, flow, wrench, gripper)")
+            raise PluginError(f"segmentation: unknown modalities {sorted(unknown)} "
+                              "(rgb, flow, wrench, gripper, joints)")
         if self.config["variant"] not in ("A", "B"):
             raise PluginError(f"segmentation: variant must be 'A' or 'B', got {self.config['variant']!r}")
         if self.config["variant"] == "A" and self.config["causal"]:
@@ -138,6 +141,8 @@ class SegmentationModel:
                      if "flow" in self.config["modalities"] else None)
         self.video_norm: Standardiser | None = None
         self.wrench_norm: dict[str, Standardiser] = {}
+        self.joints_norm: Standardiser | None = None
+        self.joints_dim = 0
         self.network: MSTCN | None = None
         self.video_source: dict[str, str] = {}
         self.fit_stats: dict[str, Any] = {}
@@ -184,9 +189,19 @@ class SegmentationModel:
             wrench = norm(wrench) if norm is not None else wrench.astype(np.float32)
         if use_g:
             gripper = np.zeros((trial.n_frames, 1), np.float32) if gripper is None else gripper.astype(np.float32)
+        joints = self._joints(trial) if "joints" in self.config["modalities"] else None
         targets = self.sample_targets(trial) if with_targets else {}
-        return Sample(trial.name, video, wrench if use_w else None, gripper if use_g else None, targets,
+        return Sample(trial.name, video, wrench if use_w else None, gripper if use_g else None, joints, targets,
                       None if trial.actions is None else np.asarray(trial.actions))
+
+    def _joints(self, trial: Trial) -> np.ndarray:
+        raw = _filled_joints(trial)
+        if raw is None:
+            return np.zeros((trial.n_frames, self.joints_dim), np.float32)
+        if self.joints_dim and raw.shape[1] != self.joints_dim:
+            raise TrialError(f"trial {trial.name!r}: {raw.shape[1]} joint positions, the model was trained on "
+                             f"{self.joints_dim}")
+        return self.joints_norm(raw) if self.joints_norm is not None else raw.astype(np.float32)
 
     # -- variant A resampling ---------------------------------------------------------------------
     def frame_indices(self, sample: Sample, rng: np.random.Generator | None) -> np.ndarray:
@@ -211,6 +226,7 @@ class SegmentationModel:
         mods = self.config["modalities"]
         return NetworkShape(video_dim=video_dim, wrench_dim=6 if "wrench" in mods else 0,
                             gripper_dim=1 if "gripper" in mods else 0,
+                            joints_dim=self.joints_dim if "joints" in mods else 0,
                             heads={h: self.vocab.size(h) for h in self.heads},
                             stages=int(self.config["stages"]), layers=int(self.config["layers"]),
                             channels=int(self.config["channels"]), causal=bool(self.config["causal"]),
@@ -276,6 +292,12 @@ class SegmentationModel:
         self.wrench_norm = {r: Standardiser.fit(v) for r, v in by_robot.items()}
         if all_wrench:
             self.wrench_norm["*"] = Standardiser.fit(all_wrench)
+        if "joints" in self.config["modalities"]:
+            rows = [j for j in (_filled_joints(t) for t in trials) if j is not None]
+            if not rows:
+                raise TrialError("segmentation: modality 'joints' configured but no training trial has joint positions")
+            self.joints_dim = rows[0].shape[1]
+            self.joints_norm = Standardiser.fit([r for r in rows if r.shape[1] == self.joints_dim])
         samples = [self.sample(t) for t in trials]
         t_features = time.perf_counter() - started - t_backbone
 
@@ -331,6 +353,7 @@ class SegmentationModel:
         video = torch.zeros(b, dv, t_max)
         wrench = torch.zeros(b, 6, t_max) if batch[0].wrench is not None else None
         gripper = torch.zeros(b, 1, t_max) if batch[0].gripper is not None else None
+        joints = torch.zeros(b, self.joints_dim, t_max) if batch[0].joints is not None else None
         mask = torch.zeros(b, 1, t_max)
         targets = {h: torch.full((b, t_max), IGNORE, dtype=torch.long) for h in self.heads}
         for i, (s, idx) in enumerate(zip(batch, picked)):
@@ -340,15 +363,17 @@ class SegmentationModel:
                 wrench[i, :, :n] = torch.from_numpy(np.asarray(s.wrench[idx], np.float32).T.copy())
             if gripper is not None:
                 gripper[i, :, :n] = torch.from_numpy(np.asarray(s.gripper[idx], np.float32).T.copy())
+            if joints is not None:
+                joints[i, :, :n] = torch.from_numpy(np.asarray(s.joints[idx], np.float32).T.copy())
             mask[i, :, :n] = 1.0
             for h in self.heads:
                 if h in s.targets:
                     targets[h][i, :n] = torch.from_numpy(s.targets[h][idx])
-        return video, wrench, gripper, mask, targets
+        return video, wrench, gripper, mask, targets, joints
 
     def _loss(self, batch: Sequence[Sample], rng: np.random.Generator | None) -> torch.Tensor:
-        video, wrench, gripper, mask, targets = self._tensors(batch, rng)
-        outputs = self.network(video, wrench, gripper, mask)
+        video, wrench, gripper, mask, targets, joints = self._tensors(batch, rng)
+        outputs = self.network(video, wrench, gripper, mask, joints)
         weights = {h: float(self.config["head_weights"].get(h, 1.0)) for h in self.heads}
         return segmentation_loss(outputs, targets, mask, float(self.config["smoothing"]),
                                  float(self.config["tau"]), weights)
@@ -364,8 +389,8 @@ class SegmentationModel:
         """(frame indices used, {head: (T', K) probabilities of the last stage})."""
         network = self._require()
         network.eval()
-        video, wrench, gripper, mask, _ = self._tensors([sample], None)
-        last = network(video, wrench, gripper, mask)[-1]
+        video, wrench, gripper, mask, _, joints = self._tensors([sample], None)
+        last = network(video, wrench, gripper, mask, joints)[-1]
         idx = self.frame_indices(sample, None)
         return idx, {h: torch.softmax(v[0], dim=0).T.numpy() for h, v in last.items()}
 
@@ -389,6 +414,8 @@ class SegmentationModel:
         return {"video_dim": None if self.network is None else self.network.shape.video_dim,
                 "video_norm": None if self.video_norm is None else self.video_norm.to_json(),
                 "wrench_norm": {k: v.to_json() for k, v in self.wrench_norm.items()},
+                "joints_dim": self.joints_dim,
+                "joints_norm": None if self.joints_norm is None else self.joints_norm.to_json(),
                 "video_source": self.video_source, "fit": self.fit_stats, "heads": self.heads,
                 "vocabulary": self.vocab.ids}
 
@@ -399,6 +426,8 @@ class SegmentationModel:
         self.video_norm = Standardiser.from_json(state["video_norm"]) if state.get("video_norm") else None
         self.wrench_norm = {k: Standardiser.from_json(v) for k, v in (state.get("wrench_norm") or {}).items()}
         self.video_source = dict(state.get("video_source") or {})
+        self.joints_dim = int(state.get("joints_dim") or 0)
+        self.joints_norm = Standardiser.from_json(state["joints_norm"]) if state.get("joints_norm") else None
         self.fit_stats = dict(state.get("fit") or {})
         if self.encoder is not None:
             self.encoder.load_state(tensors)
@@ -431,6 +460,7 @@ class OnlineRunner:
         self.seconds = {"features": 0.0, "network": 0.0}
         self._last_wrench = np.zeros(6)
         self._last_gripper = 0.0
+        self._last_joints = np.zeros(model.joints_dim)
         self.last: dict[str, np.ndarray] = {}  # the latest step's output
         self.frames = 0
 
@@ -440,6 +470,7 @@ class OnlineRunner:
             self.flow.reset()
         self._last_wrench = np.zeros(6)
         self._last_gripper = 0.0
+        self._last_joints = np.zeros(self.model.joints_dim)
         self.seconds = {"features": 0.0, "network": 0.0}
         self.last = {}
         self.frames = 0
@@ -458,7 +489,7 @@ class OnlineRunner:
         return (model.video_norm(video) if model.video_norm is not None else video)[0]
 
     def step(self, frame: np.ndarray | None, wrench: np.ndarray | None, gripper: float | None,
-             robot: str | None = None) -> dict[str, np.ndarray]:
+             robot: str | None = None, joints: np.ndarray | None = None) -> dict[str, np.ndarray]:
         t0 = time.perf_counter()
         video = self.video_vector(frame)
         w = g = None
@@ -472,10 +503,22 @@ class OnlineRunner:
             if gripper is not None and np.isfinite(gripper):
                 self._last_gripper = float(gripper)
             g = np.array([self._last_gripper])
+        j = None
+        if self.stream.joints is not None:
+            if joints is not None and len(joints) == len(self._last_joints):
+                good = np.isfinite(np.asarray(joints, np.float64))
+                self._last_joints = np.where(good, joints, self._last_joints)
+            norm = self.model.joints_norm
+            j = norm(self._last_joints[None])[0] if norm is not None else self._last_joints
         t1 = time.perf_counter()
-        out = self.stream.step(video, w, g)
+        out = self.stream.step(video, w, g, j)
         self.seconds["features"] += t1 - t0
         self.seconds["network"] += time.perf_counter() - t1
         self.last = out
         self.frames += 1
         return out
+
+
+def _filled_joints(trial: Trial) -> np.ndarray | None:
+    """Joint positions at the frame times, NaN held from the last reading."""
+    return held_readings(trial.per_frame(JOINT_POSITIONS))

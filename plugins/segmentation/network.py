@@ -32,6 +32,7 @@ class NetworkShape:
     video_dim: int
     wrench_dim: int = 0  # 0: no force-torque branch
     gripper_dim: int = 0  # 0: no gripper branch
+    joints_dim: int = 0  # 0: no joint-position branch
     heads: dict[str, int] = field(default_factory=dict)  # head name -> classes (0 or absent: no head)
     stages: int = 2
     layers: int = 10
@@ -47,7 +48,7 @@ class NetworkShape:
     @property
     def input_dim(self) -> int:
         branch = self.branch_channels[-1]
-        return self.video_dim + (branch if self.wrench_dim else 0) + (branch if self.gripper_dim else 0)
+        return self.video_dim + branch * sum(bool(d) for d in (self.wrench_dim, self.gripper_dim, self.joints_dim))
 
 
 class CausalConv1d(nn.Module):
@@ -111,7 +112,7 @@ class MSTCN(nn.Module):
     """Multi-stage TCN with one logit block per head; returns per-stage logits per head.
 
     Input: ``video`` (B, Dv, T), optional ``wrench`` (B, 6, T) and
-    ``gripper`` (B, 1, T), ``mask`` (B, 1, T) with 1 on valid frames.
+    ``gripper`` (B, 1, T), ``joints`` (B, J, T), ``mask`` (B, 1, T) with 1 on valid frames.
     Output: list over stages of {head: (B, K, T) logits}.
     """
 
@@ -121,6 +122,8 @@ class MSTCN(nn.Module):
         self.wrench = SensorBranch(shape.wrench_dim, shape.branch_channels, shape.causal) if shape.wrench_dim else None
         self.gripper = (SensorBranch(shape.gripper_dim, shape.branch_channels, shape.causal)
                         if shape.gripper_dim else None)
+        self.joints = (SensorBranch(shape.joints_dim, shape.branch_channels, shape.causal)
+                       if shape.joints_dim else None)
         n_out = sum(k for _, k in shape.active_heads)
         if n_out == 0:
             raise ValueError("an MS-TCN needs at least one head")
@@ -128,12 +131,14 @@ class MSTCN(nn.Module):
                                     + [Stage(n_out, n_out, shape) for _ in range(shape.stages - 1)])
 
     def features(self, video: torch.Tensor, wrench: torch.Tensor | None,
-                 gripper: torch.Tensor | None) -> torch.Tensor:
+                 gripper: torch.Tensor | None, joints: torch.Tensor | None = None) -> torch.Tensor:
         parts = [video] if video.shape[1] else []
         if self.wrench is not None:
             parts.append(self.wrench(wrench))
         if self.gripper is not None:
             parts.append(self.gripper(gripper))
+        if self.joints is not None:
+            parts.append(self.joints(joints))
         return torch.cat(parts, dim=1)
 
     def split(self, logits: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -148,10 +153,10 @@ class MSTCN(nn.Module):
         return torch.cat([F.softmax(v, dim=1) for v in self.split(logits).values()], dim=1)
 
     def forward(self, video: torch.Tensor, wrench: torch.Tensor | None = None, gripper: torch.Tensor | None = None,
-                mask: torch.Tensor | None = None) -> list[dict[str, torch.Tensor]]:
+                mask: torch.Tensor | None = None, joints: torch.Tensor | None = None) -> list[dict[str, torch.Tensor]]:
         if mask is None:
             mask = torch.ones(video.shape[0], 1, video.shape[2], dtype=video.dtype, device=video.device)
-        x = self.features(video, wrench, gripper) * mask
+        x = self.features(video, wrench, gripper, joints) * mask
         outputs = []
         logits = self.stages[0](x, mask)
         outputs.append(self.split(logits))

@@ -105,10 +105,11 @@ class CausalStream:
         self.heads = model.shape.active_heads
         self.wrench = _BranchStream(model.wrench) if model.wrench is not None else None
         self.gripper = _BranchStream(model.gripper) if model.gripper is not None else None
+        self.joints = _BranchStream(model.joints) if model.joints is not None else None
         self.stages = [_StageStream(s) for s in model.stages]
 
     def reset(self) -> None:
-        for part in [self.wrench, self.gripper, *self.stages]:
+        for part in [self.wrench, self.gripper, self.joints, *self.stages]:
             if part is not None:
                 part.reset()
 
@@ -122,12 +123,14 @@ class CausalStream:
         return out
 
     def step(self, video: np.ndarray, wrench: np.ndarray | None = None,
-             gripper: np.ndarray | None = None) -> dict[str, np.ndarray]:
+             gripper: np.ndarray | None = None, joints: np.ndarray | None = None) -> dict[str, np.ndarray]:
         parts = [np.asarray(video, dtype=np.float64).reshape(-1)]
         if self.wrench is not None:
             parts.append(self.wrench.step(np.asarray(wrench, dtype=np.float64).reshape(-1)))
         if self.gripper is not None:
             parts.append(self.gripper.step(np.asarray(gripper, dtype=np.float64).reshape(-1)))
+        if self.joints is not None:
+            parts.append(self.joints.step(np.asarray(joints, dtype=np.float64).reshape(-1)))
         logits = self.stages[0].step(np.concatenate(parts))
         for stage in self.stages[1:]:
             logits = stage.step(np.concatenate(self._split_softmax(logits)))
