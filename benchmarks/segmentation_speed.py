@@ -102,6 +102,8 @@ def main() -> int:
     parser.add_argument("--train", type=int, default=50)
     parser.add_argument("--epochs", type=int, default=60)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--data", choices=["simulator", "synthetic"], default="simulator",
+                        help="taskmon.simulator handover_r2h at 80x60, 15 fps, or the plugin's 64x48 synthetic ones")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -111,15 +113,28 @@ def main() -> int:
     print("network", out["network_online"], flush=True)
     out["features_online"] = feature_cost()
     print("features", out["features_online"], flush=True)
-    task = handover_task()
-    trials = synthetic_handover_dataset(args.train + 1, seed=7)
+    if args.data == "simulator":
+        from taskmon.simulator import simulate_trial, simulated_failures
+        from taskmon.task.loading import load_task
+
+        task = load_task("handover_r2h")
+        kinds = [None, *simulated_failures(task)]
+        rng = np.random.default_rng(7)
+        t0 = time.perf_counter()
+        trials = [simulate_trial(task, rng, kinds[i % len(kinds)], size=(80, 60), fps=15.0, name=f"s{i}")
+                  for i in range(args.train + 1)]
+        print(f"simulated {len(trials)} trials in {time.perf_counter() - t0:.0f} s", flush=True)
+    else:
+        task = handover_task()
+        trials = synthetic_handover_dataset(args.train + 1, seed=7)
     detector = SegmentationDetector(task, {"epochs": args.epochs, "flow_size": [160, 120]})
     t0 = time.perf_counter()
     detector.fit(trials[:args.train])
     out["training"] = {"trials": args.train, "frames": int(sum(t.n_frames for t in trials[:args.train])),
                        "seconds": time.perf_counter() - t0, **{k: v for k, v in detector.model.fit_stats.items()
                                                                if k.startswith("seconds") or k == "epochs"},
-                       "config": "2 stages x 10 layers x 64 channels, rgb+flow+wrench+gripper, 64x48 frames"}
+                       "data": args.data,
+                       "config": "2 stages x 10 layers x 64 channels, rgb+flow+wrench+gripper, default config"}
     print("training", out["training"], flush=True)
     out["in_monitor"] = in_monitor(detector, trials[-1])
     print("monitor", out["in_monitor"], flush=True)
