@@ -29,8 +29,11 @@ def make_task(detector_config: dict | None = None) -> TaskModel:
 
 
 def make_trial(rng: np.random.Generator, name: str, bias: float = 0.0,
-               impact: tuple[int, float] | None = None) -> Trial:
-    """Three actions with their own wrench, gripper and joint-velocity course; optional impact (action, N)."""
+               impact: tuple[int, float] | None = None, stall: int = 0) -> Trial:
+    """Three actions with their own wrench, gripper and joint-velocity course; optional impact (action, N).
+
+    ``stall`` frames are appended to carry with the signals of its end (the robot stops moving).
+    """
     lengths = [int(rng.integers(55, 66)), int(rng.integers(55, 66)), int(rng.integers(55, 66))]
     actions = np.concatenate([np.full(n, a) for a, n in zip((1, 2, 3), lengths)])
     m = len(actions)
@@ -43,6 +46,13 @@ def make_trial(rng: np.random.Generator, name: str, bias: float = 0.0,
     phase = np.concatenate([np.linspace(0, np.pi, n) for n in lengths])
     jv = np.column_stack([0.3 * np.sin(phase) * (actions != 2), 0.2 * np.sin(phase) * (actions == 2),
                           np.zeros(m)]) + rng.normal(0, 0.01, (m, 3))
+    if stall:
+        end = lengths[0] + lengths[1] - 1
+        keep = np.concatenate([np.arange(end + 1), np.full(stall, end), np.arange(end + 1, m)])
+        actions, wrench, gripper, jv = actions[keep], wrench[keep], gripper[keep], jv[keep]
+        wrench[end + 1: end + 1 + stall] += rng.normal(0.0, 0.4, (stall, 6)) * np.r_[1, 1, 1, 0.1, 0.1, 0.1]
+        m = len(actions)
+        times = np.arange(m) / FPS
     if impact is not None:
         action, force = impact
         frames = np.flatnonzero(actions == action)
@@ -118,6 +128,21 @@ def test_nominal_trials_pass_and_an_impact_is_flagged_in_its_action(fitted: tupl
     hit = max_per_action(detector, make_trial(rng, "hit", impact=(2, 12.0)))
     assert hit[2] >= 1.0, hit
     assert hit[1] < 1.0  # the impact is in carry, not before
+
+
+def test_a_stall_is_caught_by_the_state_occupancy_bounds(fitted: tuple[HMMDetector, list[Trial]]) -> None:
+    detector, _ = fitted
+    trial = make_trial(np.random.default_rng(21), "stall", stall=200)  # 10 s stuck at the end of carry
+    alarms = [s for a, s in replay(detector, trial) if a == 2 and s is not None
+              and detector.calibrated(s, a).alarm]
+    assert alarms, "staying far longer than any nominal run in one state must alarm"
+    stayed = [s for s in alarms if "stayed" in (s.evidence or "")]
+    assert stayed and "nominal at most" in stayed[0].evidence
+    quiet = HMMDetector(detector.task, {**detector.config, "occupancy": False})
+    quiet.load_state_tensors(detector.state_tensors())
+    quiet.load_extra_state(detector.extra_state())
+    quiet.fitted, quiet.calibration = True, detector.calibration
+    assert not any("stayed" in (s.evidence or "") for _, s in replay(quiet, trial) if s is not None)
 
 
 def test_tare_removes_a_sensor_bias(fitted: tuple[HMMDetector, list[Trial]]) -> None:
