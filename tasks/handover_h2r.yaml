@@ -105,24 +105,27 @@ action_graph:
   start: [idle]
   end: [post_idle]
 failure_modes:
-  - name: no_approach
-    class_id: 1
-    actions: [interact, retract]
-    description: The person never came to hand the object over; the gripper closed on nothing.
-    recovery: Call the person or move towards them, then open the gripper and wait again.
-    signatures: [object_grasped, object_received, holding_received, motion_expectation]
-  - name: no_release
-    class_id: 2
-    actions: [retract]
-    description: The person did not let go of the object and pulled against the retracting arm.
-    recovery: Stop retracting, keep the gripper compliant and ask the person to let go.
-    signatures: [no_tug, object_received, holding_received]
+  # Listed drop first: when only a grasp check fails, drop and no_approach match equally and the
+  # monitor picks the first; a no_approach also overstays the interact (duration_too_long).
   - name: drop
     class_id: 3
     actions: [approach, interact]
     description: The object fell before the robot could grasp it; the gripper closed on nothing.
     recovery: Pick the object up from the floor, or ask the person to pick it up and hand it over again.
     signatures: [object_grasped, object_received, holding_received, flow_prediction, video_classifier]
+  - name: no_approach
+    class_id: 1
+    actions: [interact, retract]
+    description: The person never came to hand the object over; the robot waited, timed out and closed its
+      gripper on nothing.
+    recovery: Call the person or move towards them, then open the gripper and wait again.
+    signatures: [duration_too_long, object_grasped, object_received, holding_received, motion_expectation]
+  - name: no_release
+    class_id: 2
+    actions: [retract]
+    description: The person did not let go of the object and pulled against the retracting arm.
+    recovery: Stop retracting, keep the gripper compliant and ask the person to let go.
+    signatures: [no_tug, object_received, holding_received]
 human_actions:
   - {id: 0, name: idle}
   - {id: 1, name: approach}
