@@ -245,19 +245,16 @@ class FlowEncoder:
         return self.pool(flow)
 
     def pool(self, flow: np.ndarray) -> np.ndarray:
+        """Cell means of dx, dy and magnitude (sums over row, then column blocks: no Python loop)."""
         h, w = flow.shape[:2]
         g = self.grid
         ys = np.linspace(0, h, g + 1).astype(int)
         xs = np.linspace(0, w, g + 1).astype(int)
         mag = np.sqrt(flow[..., 0] ** 2 + flow[..., 1] ** 2)
-        out = np.empty((3, g, g), np.float32)
-        for i in range(g):
-            for j in range(g):
-                cell = (slice(ys[i], ys[i + 1]), slice(xs[j], xs[j + 1]))
-                out[0, i, j] = flow[cell + (0,)].mean()
-                out[1, i, j] = flow[cell + (1,)].mean()
-                out[2, i, j] = mag[cell].mean()
-        return out.reshape(-1) * 100.0  # percent of the width per frame: O(1) values
+        stacked = np.dstack([flow[..., 0], flow[..., 1], mag]).astype(np.float64)
+        sums = np.add.reduceat(np.add.reduceat(stacked, ys[:-1], axis=0), xs[:-1], axis=1)  # (g, g, 3)
+        means = sums / np.outer(np.diff(ys), np.diff(xs))[:, :, None]
+        return (means.transpose(2, 0, 1).reshape(-1) * 100.0).astype(np.float32)  # percent of width per frame
 
     def encode_all(self, frames: Iterable[np.ndarray]) -> np.ndarray:
         self.reset()
