@@ -88,11 +88,8 @@ def _walker(rng: np.random.Generator, duration: float):
         y = -direction * 2.3 + direction * speed * (t - t0)
         if t < t0 or abs(y) > 2.3:
             return []
-        parts = person.solids(x, y, None, facing=direction * math.pi / 2, phase=(t - t0) * speed * 6.0,
-                              name="", hand_name="")
-        for p in parts:
-            p.solid.layer = FAR
-        return parts
+        return person.solids(x, y, None, facing=direction * math.pi / 2, phase=(t - t0) * speed * 6.0,
+                             layer=FAR, name="", hand_name="")
 
     return at
 

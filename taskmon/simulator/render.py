@@ -115,6 +115,7 @@ class Renderer:
         uv = np.stack([vc[:, 0] / zs * K[0, 0] + K[0, 2], vc[:, 1] / zs * K[1, 1] + K[1, 2]], axis=1)
         rel = faces.centres - cam_pos
         keep = np.einsum("ij,ij->i", rel, faces.normals) < 0
+        # poses may scale unit parts (people's limbs): normals keep their direction, not their length
         face_front = front[faces.faces]
         all_front = face_front.all(axis=1)
         keep &= face_front.any(axis=1)
@@ -125,7 +126,9 @@ class Renderer:
         idx = np.flatnonzero(keep)
         if len(idx) == 0:
             return
-        light = self.ambient + self.diffuse * np.clip(faces.normals[idx] @ self.light, 0.0, 1.0)
+        normals = faces.normals[idx]
+        normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        light = self.ambient + self.diffuse * np.clip(normals @ self.light, 0.0, 1.0)
         colors = faces.colors[idx] * light[:, None]
         if tint is not None:
             colors = colors * tint

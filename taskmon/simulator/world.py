@@ -8,14 +8,13 @@ for the same seed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from taskmon.simulator import textures
 from taskmon.simulator.render import Placed, TexturedPlane
 from taskmon.simulator.shapes import (
-    FAR,
     FURNITURE,
     NEAR_OBJECTS,
     Solid,
@@ -142,12 +141,17 @@ SKIN = np.array([224, 172, 140])
 
 @dataclass
 class Person:
-    """A standing person made of boxes; ``hand`` and the right arm move, the rest walks with ``base``."""
+    """A standing person made of boxes; ``hand`` and the right arm move, the rest walks with ``base``.
+
+    People are rebuilt every frame (limbs change length on screen as they move), so each body part
+    is one unit box, made once, and placed with a pose that also scales it to the part's size.
+    """
 
     shirt: np.ndarray
     trousers: np.ndarray
     skin: np.ndarray
     height: float
+    _parts: dict = field(default_factory=dict, repr=False)
 
     @classmethod
     def random(cls, rng: np.random.Generator) -> Person:
@@ -161,6 +165,13 @@ class Person:
         lateral = np.array([-np.sin(facing), np.cos(facing), 0.0])
         return np.array([x, y, 0.0]) + side * 0.2 * lateral + np.array([0, 0, h * 0.82])
 
+    def _part(self, key: str, color: np.ndarray, name: str, layer: int, round_: bool = False) -> Solid:
+        cache_key = (key, name, layer)
+        if cache_key not in self._parts:
+            self._parts[cache_key] = cylinder(0.5, 1.0, tuple(color), name, layer) if round_ else \
+                box((1.0, 1.0, 1.0), color, name, layer)
+        return self._parts[cache_key]
+
     def solids(self, x: float, y: float, hand: np.ndarray | None, facing: float = np.pi, phase: float = 0.0,
                layer: int = NEAR_OBJECTS, name: str = "person", hand_name: str = "hand") -> list[Placed]:
         """The person at (x, y) facing ``facing`` (yaw), right hand at ``hand`` (None: arm hanging)."""
@@ -171,44 +182,35 @@ class Person:
         fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
         base = np.array([x, y, 0.0])
         hip = h * 0.5
+
+        def put(key: str, color: np.ndarray, T: np.ndarray, size: tuple[float, float, float], part_name: str = name,
+                round_: bool = False) -> None:
+            out.append(Placed(self._part(key, color, part_name, layer, round_), T @ np.diag([*size, 1.0])))
+
         swing = 0.25 * np.sin(phase)
         for side, s in ((1, swing), (-1, -swing)):
             foot = base + side * 0.1 * lateral + fwd * s * 0.4
             T, length = segment_frame(base + side * 0.1 * lateral + np.array([0, 0, hip]), foot)
-            out.append(Placed(box((length, 0.13, 0.15), self.trousers, name, layer), T))
-        out.append(Placed(box((0.24, 0.42, h * 0.34), self.shirt, name, layer),
-                          pose(*(base + np.array([0, 0, hip + h * 0.17])), yaw=yaw)))
-        out.append(Placed(cylinder(0.05, 0.1, self.skin, name, layer), pose(*(base + np.array([0, 0, h * 0.86])))))
-        out.append(Placed(box((0.2, 0.17, 0.22), self.skin, name, layer),
-                          pose(*(base + np.array([0, 0, h * 0.93])), yaw=yaw)))
-        out.append(Placed(box((0.06, 0.18, 0.06), np.array([60, 40, 30]), name, layer),
-                          pose(*(base + np.array([0, 0, h * 0.995]) - fwd * 0.05), yaw=yaw)))
+            put("leg", self.trousers, T, (length, 0.13, 0.15))
+        put("torso", self.shirt, pose(*(base + np.array([0, 0, hip + h * 0.17])), yaw=yaw), (0.24, 0.42, h * 0.34))
+        put("neck", self.skin, pose(*(base + np.array([0, 0, h * 0.86]))), (0.1, 0.1, 0.1), round_=True)
+        put("head", self.skin, pose(*(base + np.array([0, 0, h * 0.93])), yaw=yaw), (0.2, 0.17, 0.22))
+        put("hair", np.array([60, 40, 30]), pose(*(base + np.array([0, 0, h * 0.995]) - fwd * 0.05), yaw=yaw),
+            (0.06, 0.18, 0.06))
         # left arm hangs (swinging while walking)
         ls = base + 0.21 * lateral + np.array([0, 0, h * 0.82])
         lh = ls + np.array([0, 0, -0.55]) + fwd * 0.15 * np.sin(phase + np.pi)
         T, length = segment_frame(ls, lh)
-        out.append(Placed(box((length, 0.09, 0.09), self.shirt * 0.9, name, layer), T))
+        put("sleeve", self.shirt * 0.9, T, (length, 0.09, 0.09))
         # right arm: to the hand target through an elbow below the shoulder-hand line
         rs = base - 0.21 * lateral + np.array([0, 0, h * 0.82])
         target = rs + np.array([0, 0, -0.55]) + fwd * 0.15 * np.sin(phase) if hand is None else np.asarray(hand)
         elbow = two_link_elbow(rs, target, 0.30, 0.28, np.array([0, 0, -1.0]) - 0.3 * lateral)
         T, length = segment_frame(rs, elbow)
-        out.append(Placed(box((length, 0.09, 0.09), self.shirt * 0.9, name, layer), T))
+        put("sleeve", self.shirt * 0.9, T, (length, 0.09, 0.09))
         T, length = segment_frame(elbow, target)
-        out.append(Placed(box((length, 0.075, 0.075), self.skin, hand_name, layer), T))
-        T, _ = segment_frame(elbow, target)
+        put("forearm", self.skin, T, (length, 0.075, 0.075), hand_name)
+        T = T.copy()
         T[:3, 3] = target + T[:3, 0] * 0.045
-        out.append(Placed(box((0.1, 0.05, 0.09), self.skin * 0.95, hand_name, layer), T))
+        put("hand", self.skin * 0.95, T, (0.1, 0.05, 0.09), hand_name)
         return out
-
-
-def walker(rng: np.random.Generator, x: float, y_from: float, y_to: float, t0: float, speed: float
-           ) -> tuple[Person, float, float, float, float, float]:
-    """A person walking across the far background (a nominal nuisance): (person, x, y_from, y_to, t0, speed)."""
-    return Person.random(rng), x, y_from, y_to, t0, speed
-
-
-def far_layer(placed: list[Placed]) -> list[Placed]:
-    for p in placed:
-        p.solid.layer = FAR
-    return placed
