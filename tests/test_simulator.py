@@ -241,3 +241,23 @@ def test_rendered_body_moves_as_the_expected_body_flow_predicts(robot: RobotMode
     for k in range(2):
         assert np.corrcoef(expected[:, k], observed[:, k])[0, 1] > 0.85
     assert np.median(np.abs(expected - observed)) < 0.6
+
+
+def test_occluded_frames_lose_the_scene_and_a_push_shakes_the_head() -> None:
+    occluded = simulate_trial("bookshelf_place", 9, "camera_occluded", size=SMALL)
+    (s, e), = occluded.labels.anomalies
+    grey = [cv2.cvtColor(occluded.frames[i], cv2.COLOR_RGB2GRAY).std() for i in (max(s - 5, 0), (s + e) // 2)]
+    assert grey[1] < 0.6 * grey[0]  # a smooth, out-of-focus hand covers most of the image
+    pushed = simulate_trial("bookshelf_place", 9, "external_push", size=SMALL, video=False)
+    nominal = simulate_trial("bookshelf_place", 9, None, size=SMALL, video=False)
+    (s, e), = pushed.labels.anomalies
+    # the same seed commands the same trajectory: the difference is the push (plus encoder noise)
+    pan = list(pushed.joint_names).index("head_pan_joint")
+    a, b = pushed.streams[JOINT_POSITIONS], nominal.streams[JOINT_POSITIONS]
+    n = min(len(a), len(b))
+    assert np.allclose(a.times[:n], b.times[:n])
+    deviation = np.abs(a.values[:n, pan] - b.values[:n, pan])
+    t0, t1 = pushed.frame_times[s], pushed.frame_times[e]
+    assert deviation[a.times[:n] < t0 - 0.05].max() < 0.002
+    assert deviation[(a.times[:n] >= t0) & (a.times[:n] <= t1)].max() > 0.02
+    assert deviation[a.times[:n] > t1 + 0.5].max() < 0.01  # it has died down after the labelled range
