@@ -137,4 +137,10 @@ failure_modes:
     signatures: [camera_residual, flow_prediction]
 detectors:
   - type: expectations
+  # motion residuals (thesis chapter 4; docs/motion.md): kinematic ones force an alarm under binary_threshold
+  - type: camera_residual
+  - type: body_residual
+  - type: flow_prediction
+    config: {variant: masked}
+  - type: motion_expectation
 fusion: {strategy: max}

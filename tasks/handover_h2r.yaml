@@ -136,4 +136,10 @@ human_actions:
   - {id: 6, name: dropped}
 detectors:
   - type: expectations
+  # motion residuals (thesis chapter 4; docs/motion.md): kinematic ones force an alarm under binary_threshold
+  - type: camera_residual
+  - type: body_residual
+  - type: flow_prediction
+    config: {variant: masked}
+  - type: motion_expectation
 fusion: {strategy: max}
