@@ -19,11 +19,14 @@ SHOULDER_X, SHOULDER_Y, SHOULDER_Z0 = 0.02, -0.20, 0.75  # shoulder-lift axis at
 UPPER, FOREARM, WRIST_TO_EE = 0.34, 0.30, 0.18
 
 
-def reach(x: float, y: float, z: float, torso: float, pitch: float = 0.0, elbow_up: bool = False
-          ) -> dict[str, float]:
+def reach(x: float, y: float, z: float, torso: float, pitch: float = 0.0, elbow_up: bool = False,
+          strict: bool = False) -> dict[str, float]:
     """Arm joint values putting the end effector at (x, y, z) (base frame), gripper pitched down by ``pitch``.
 
     Elbow down by default: the arm then stays below the head camera's line of sight to the gripper.
+    A target slightly out of reach (a rare draw of the scene's variability) gets the arm stretched
+    towards it instead of an error, unless ``strict``; the simulator's ground truth follows the
+    arm's forward kinematics, so it stays exact either way.
     """
     sx, sy, sz = SHOULDER_X, SHOULDER_Y, SHOULDER_Z0 + torso
     pan = math.atan2(y - sy, x - sx)
@@ -32,7 +35,9 @@ def reach(x: float, y: float, z: float, torso: float, pitch: float = 0.0, elbow_
     rw, hw = r - WRIST_TO_EE * math.cos(pitch), h + WRIST_TO_EE * math.sin(pitch)
     d = (rw * rw + hw * hw - UPPER ** 2 - FOREARM ** 2) / (2 * UPPER * FOREARM)
     if d > 1.0 or d < -1.0:
-        raise TaskmonError(f"simulator: target ({x:.2f}, {y:.2f}, {z:.2f}) is out of the arm's reach")
+        if strict or d > 1.15 or d < -1.0:
+            raise TaskmonError(f"simulator: target ({x:.2f}, {y:.2f}, {z:.2f}) is out of the arm's reach")
+        d = 1.0 - 1e-9
     gamma = math.acos(d) * (1.0 if elbow_up else -1.0)  # elbow bend (positive: the forearm turns down)
     theta1 = math.atan2(hw, rw) + math.atan2(FOREARM * math.sin(gamma), UPPER + FOREARM * math.cos(gamma))
     return {
