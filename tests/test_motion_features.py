@@ -182,3 +182,26 @@ def test_flow_direction_is_backward() -> None:
     engine = FlowEngine(cfg)
     flow = engine(prepare(moved, cfg), prepare(base, cfg))
     assert np.median(flow[20:-20, 20:-20, 0]) == pytest.approx(-3.0, abs=0.3)
+
+
+def test_rendered_body_images_give_mask_and_body_flow() -> None:
+    """Bookshelf trials carry rendered_body/ images: the mask thresholds them, their flow is the body flow."""
+    from taskmon.monitor.observation import Observation
+
+    task = synthetic_task(160, 120)
+    task.features["body"] = {"dilate_px": 0, "source": "rendered"}
+    cache = FeatureCache(task, ["body"], classes=CLASSES)
+    cache.reset()
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur((rng.random((60, 40, 3)) * 255).astype(np.uint8), (0, 0), 2) | 40
+    values = []
+    for i in range(3):
+        render = np.zeros((120, 160, 3), np.uint8)
+        render[30:90, 50 + 2 * i:90 + 2 * i] = texture  # the body moves 2 px right per frame
+        cache.begin_frame(Observation(time=i / 30, index=i, frame=np.zeros((120, 160, 3), np.uint8),
+                                      rendered_body=render))
+        values.append(cache.get("body"))
+        cache.end_frame()
+    assert values[0].source == "rendered" and values[0].flow is None
+    assert values[2].mask[30:90, 54:94].mean() > 0.95 and not values[2].mask[:, :40].any()
+    assert np.median(values[2].flow[40:80, 62:86, 0]) == pytest.approx(-2.0, abs=0.3)  # backward flow

@@ -41,6 +41,8 @@ class Observation:
     sensor_times: dict[str, float] = field(default_factory=dict)
     #: Names of the entries of ``joint_positions`` (the trial's joint names), for ``joint.<name>`` signals.
     joint_names: tuple[str, ...] = ()
+    #: The robot body rendered at this frame (Bookshelf ``rendered_body/``), for the motion plugins' body mask.
+    rendered_body: np.ndarray | None = None
 
     def value_of(self, stream: str) -> np.ndarray | float | None:
         return {
@@ -117,4 +119,5 @@ def observations_from_trial(trial: Trial, with_frames: bool = True, start: int =
             object_boxes={k: v[i] for k, v in trial.object_boxes.items()},
             sensor_times=sensor_times,
             joint_names=tuple(trial.joint_names),
+            rendered_body=(trial.rendered_body[i] if with_frames and trial.rendered_body is not None else None),
         )
