@@ -87,8 +87,7 @@ def producer(task_name: str, observations, queue, pace_s: float) -> None:  # typ
         values = {n: cache.get(n) for n in PRODUCER_FEATURES}
         cache.end_frame()
         flow = values["flow"]
-        if flow is not None:  # ship compactly: the flow as float16, the body mask packed
-            flow.grey = None  # type: ignore[assignment]
+        if flow is not None:  # ship compactly: the flow as float16, without the previous frame
             flow.previous_grey = None
             flow.flow = None if flow.flow is None else flow.flow.astype(np.float16)
         queue.put((i, captured, values))
@@ -164,15 +163,17 @@ def stage_times(task, detectors, observations, thesis: bool = False) -> dict[str
         d.reset()
     fusion = FusionConfig.from_task(task, detectors)
     times: dict[str, list[float]] = {}
+    cpu: dict[str, list[float]] = {}
 
     def timed(name: str, fn):  # type: ignore[no-untyped-def]
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         times.setdefault(name, []).append(1000 * (time.perf_counter() - t))
+        cpu.setdefault(name, []).append(1000 * (time.process_time() - c))
         return out
 
     for obs in observations:
-        total = time.perf_counter()
+        total, total_cpu = time.perf_counter(), time.process_time()
         cache.begin_frame(obs)
         for feature in ("flow", "body", "registration", "expected_camera_motion"):
             timed(feature, lambda f=feature: cache.get(f))
@@ -185,7 +186,9 @@ def stage_times(task, detectors, observations, thesis: bool = False) -> dict[str
         timed("fusion", lambda n=normalised: fuse(n, fusion))
         cache.end_frame()
         times.setdefault("total", []).append(1000 * (time.perf_counter() - total))
-    return {k: round(statistics.median(v[2:] or v), 2) for k, v in times.items()}
+        cpu.setdefault("total", []).append(1000 * (time.process_time() - total_cpu))
+    wall = {k: round(statistics.median(v[2:] or v), 2) for k, v in times.items()}
+    return {"wall": wall, "cpu": {k: round(statistics.median(v[2:] or v), 2) for k, v in cpu.items()}}
 
 
 def main() -> int:
@@ -204,6 +207,10 @@ def main() -> int:
     task = load_task("bookshelf_place")
     observations, trial = load_frames(args.data, args.frames)
     detectors = build(task, trial)
+    from taskmon_plugins.motion.memo import MEMO
+
+    MEMO.clear()
+    MEMO.budget = 0  # time the real work: no reuse of what build() computed on the same frames
     result: dict = {"frames": len(observations), "size": list(observations[0].frame.shape[:2][::-1])}
     result["stages_ms"] = stage_times(task, detectors, observations)
     result["pipelined_max_rate"] = pipelined(task, detectors, observations, 0.0)
@@ -219,11 +226,18 @@ def main() -> int:
     eo = FlowPredictionDetector(thesis_task, {"variant": "masked", "preset": "thesis", "M": 10, "threads": 0})
     eo.net = ProbabilisticUNet(eo.network_config).eval()
     thesis_detectors = [*build(thesis_task, trial)[:2], eo]
-    short = observations[: min(40, len(observations))]
+    short = observations[: min(15, len(observations))]
     result["thesis_stages_ms"] = stage_times(thesis_task, thesis_detectors, short)
     result["thesis_flow"] = "tvl1" if tvl1_available() else "farneback (TV-L1 unavailable: no cv2.optflow)"
-    ours = result["stages_ms"]["total"]
-    result["speedup_sequential"] = round(result["thesis_stages_ms"]["total"] / ours, 2)
+    result["load_average"] = list(__import__("os").getloadavg())
+    for kind in ("wall", "cpu"):
+        ours = result["stages_ms"][kind]["total"]
+        result[f"speedup_{kind}"] = round(result["thesis_stages_ms"][kind]["total"] / max(ours, 1e-9), 2)
+    producer_cpu = sum(result["stages_ms"]["cpu"].get(k, 0.0) for k in PRODUCER_FEATURES)
+    consumer_cpu = result["stages_ms"]["cpu"]["total"] - producer_cpu
+    # two dedicated cores, one stage each: the slower stage sets the rate
+    result["two_core_fps_from_cpu_time"] = round(1000.0 / max(producer_cpu, consumer_cpu, 1e-9), 1)
+    result["verdict_latency_from_cpu_time_ms"] = round(producer_cpu + consumer_cpu, 1)
     print(json.dumps(result, indent=1))
     if args.out:
         args.out.write_text(json.dumps(result, indent=1))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -36,14 +37,22 @@ class Similarity:
     def backward_flow(self, height: int, width: int) -> np.ndarray:
         """(H, W, 2) backward flow this motion induces: position in t-1 minus position in t, per pixel of t."""
         m = np.vstack([self.matrix(((width - 1) / 2, (height - 1) / 2)), [0, 0, 1]])
-        inv = np.linalg.inv(m)[:2]
-        ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
-        px = inv[0, 0] * xs + inv[0, 1] * ys + inv[0, 2]
-        py = inv[1, 0] * xs + inv[1, 1] * ys + inv[1, 2]
-        return np.stack([px - xs, py - ys], axis=-1).astype(np.float32)
+        inv = np.linalg.inv(m)[:2].astype(np.float32)
+        xs, ys = _grid(height, width)
+        out = np.empty((height, width, 2), np.float32)
+        # (inv - identity) applied to every pixel: the displacement field, without temporaries per axis
+        out[..., 0] = (inv[0, 0] - 1.0) * xs + inv[0, 1] * ys + inv[0, 2]
+        out[..., 1] = inv[1, 0] * xs + (inv[1, 1] - 1.0) * ys + inv[1, 2]
+        return out
 
     def as_array(self) -> np.ndarray:
         return np.array([self.tx, self.ty, self.scale, self.rotation, self.confidence])
+
+
+@lru_cache(maxsize=8)
+def _grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
+    return xs, ys
 
 
 def fit_similarity(src: np.ndarray, dst: np.ndarray, centre: tuple[float, float],
