@@ -92,7 +92,7 @@ def main() -> int:
             results["loo"][held.name] = {names[a]: round(v, 3) for a, (v, _) in scores.items()}
             print(f"LOO {held.name}: max {scores[worst][0]:.2f} in {names[worst]}{'  ALARM' if alarm else ''}")
         results["loo_false_alarm_rate"] = alarms / len(trials)
-        print(f"leave-one-out false-alarm rate over {len(trials)} day-2 nominal trials: {alarms}/{len(trials)}")
+        print(f"leave-one-out false-alarm rate over {len(trials)} nominal trials: {alarms}/{len(trials)}")
         detector = HMMDetector(task, config)
         detector.fit(trials)
         detector.calibrate(trials, args.target_fpr)

@@ -9,6 +9,7 @@ action's course instead of a random initialisation.
 
 from __future__ import annotations
 
+import logging
 import time
 import warnings
 from collections.abc import Sequence
@@ -53,6 +54,10 @@ def _left_to_right_init(sequences: Sequence[np.ndarray], k: int) -> tuple[np.nda
     return means, var
 
 
+def _finite(model: object) -> bool:
+    return all(np.all(np.isfinite(getattr(model, name))) for name in ("startprob_", "transmat_", "means_", "covars_"))
+
+
 def fit_gaussian_hmm(sequences: Sequence[np.ndarray], n_states: int, seed: int = 0, n_iter: int = 30,
                      min_covar: float = 0.05, tol: float = 1e-2) -> FittedHMM:
     """One Baum-Welch fit on the concatenated sequences (each (T_i, D), normalised)."""
@@ -65,8 +70,11 @@ def fit_gaussian_hmm(sequences: Sequence[np.ndarray], n_states: int, seed: int =
     lengths = [len(s) for s in sequences]
     k = int(max(1, min(n_states, len(x) // 4)))
     d = x.shape[1]
+    # Dirichlet priors slightly above 1 add pseudo-counts, so a state no frame visits keeps a valid
+    # transition row instead of a zero row that turns into NaN on the next iteration.
     model = GaussianHMM(n_components=k, covariance_type="diag", min_covar=min_covar, n_iter=n_iter,
-                        tol=tol, random_state=seed, init_params="", params="stmc")
+                        tol=tol, random_state=seed, init_params="", params="stmc",
+                        startprob_prior=1.0 + 1e-3, transmat_prior=1.0 + 1e-2)
     means, var = _left_to_right_init(sequences, k)
     start = np.full(k, 1e-3)
     start[0] = 1.0
@@ -79,9 +87,22 @@ def fit_gaussian_hmm(sequences: Sequence[np.ndarray], n_states: int, seed: int =
     model.means_ = means
     model.covars_ = var + min_covar
     begin = time.perf_counter()
+    log = logging.getLogger("hmmlearn")  # convergence chatter would flood `taskmon fit`'s output
+    level = log.level
+    log.setLevel(logging.ERROR)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model.fit(x, lengths)
+        try:
+            model.fit(x, lengths)
+            failed = not _finite(model)
+        except ValueError:
+            failed = True
+        finally:
+            log.setLevel(level)
+    if failed:
+        if k > 1:  # degenerate data for this many states (too few distinct frames): try one fewer
+            return fit_gaussian_hmm(sequences, k - 1, seed=seed, n_iter=n_iter, min_covar=min_covar, tol=tol)
+        raise TaskmonError("Baum-Welch diverged even with one state (constant or non-finite features?)")
     seconds = time.perf_counter() - begin
     params = GaussianHMMParams.from_hmmlearn(model)
     params.covars = np.maximum(params.covars, min_covar)
