@@ -135,6 +135,26 @@ class HMMDetector(Detector):
         self.oof_frame_median: dict[int, float] = {}
         self._features: FrameFeatures | None = None
         self._state: _OnlineState | None = None
+        self._declare_inputs()
+
+    def _declare_inputs(self) -> None:
+        """Modalities and features this instance reads: the monitor skips a detector whose inputs are missing,
+        so it must not claim a stream it does not use (the gripper, when only the wrench is modelled)."""
+        if self.layout is None:
+            wanted = set(self.config.get("signals") or ["wrench", "gripper", "joint_speed", "flow"])
+        else:
+            wanted = set(self.layout.families)
+        modalities = []
+        if wanted & {"wrench", "wrench_hp"}:
+            modalities.append("wrench")
+        if "gripper" in wanted:
+            modalities.append("gripper")
+        if wanted & {"joint_velocities", "joint_speed"}:
+            modalities.append("joints")
+        if "flow" in wanted and (self.layout is not None and self.layout.use_flow):
+            modalities.append("video")
+        self.modalities = tuple(m for m in modalities if m in self.task.modalities)
+        self.features = ("flow",) if self.layout is not None and self.layout.use_flow else ()
 
     # -- features -------------------------------------------------------------------------------
     @property
@@ -188,6 +208,7 @@ class HMMDetector(Detector):
         if not self.layout.names:
             raise TaskmonError(f"{self.instance_name}: no usable signal (task modalities {self.task.modalities}, "
                                f"signals {self.config['signals']})")
+        self._declare_inputs()
         raw = [self._raw_features(t) for t in trials]
         self.normaliser = Normaliser.fit(np.concatenate(raw), self.layout)
         wanted = self.config.get("actions")
@@ -605,6 +626,7 @@ class HMMDetector(Detector):
                 self.models[int(key)] = model
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelFileError(f"{self.instance_name}: saved HMM state is incomplete ({exc!r}); refit") from None
+        self._declare_inputs()
         self.reset()
 
 

@@ -168,6 +168,7 @@ class PredicateChainDetector(Detector):
         if self.config["scope"] not in ("action", "task"):
             raise ValueError(f"scope must be action or task, not {self.config['scope']!r}")
         self.action_predicates = self._action_predicates()
+        self._declare_inputs()
         # counts[action][from][to]; start[action][state]
         self.transitions: dict[int, dict[str, dict[str, int]]] = {}
         self.starts: dict[int, dict[str, int]] = {}
@@ -179,6 +180,11 @@ class PredicateChainDetector(Detector):
         self._action_key: tuple[int | None, float] | None = None
         self._previous: str | None = None
         self._last_event: tuple[float, Score] | None = None
+
+    def _declare_inputs(self) -> None:
+        """Only the modalities the predicates read (the monitor skips a detector whose inputs are missing)."""
+        used = {signal_reader(p.signal).modality for p in self.predicates}
+        self.modalities = tuple(m for m in ("wrench", "gripper", "joints", "tactile") if m in used)
 
     def _action_predicates(self) -> dict[int, list[int]]:
         """Per action, the indices of the predicates its chain watches (and, in ``_names``, what it calls them)."""
@@ -343,5 +349,6 @@ class PredicateChainDetector(Detector):
         self.transitions = {int(a): {f: dict(t) for f, t in rows.items()} for a, rows in state["transitions"].items()}
         self.starts = {int(a): dict(s) for a, s in state["starts"].items()}
         self.action_predicates = self._action_predicates()
+        self._declare_inputs()
 
 
