@@ -62,20 +62,19 @@ def configs(quick: bool, full: bool) -> list[dict]:
 def observer_correct(trials: list[Trial]) -> list[np.ndarray]:
     """Per trial and frame: would an observer of (human action, gripper state) guess the outcome right.
 
-    The observer sees the run-length-collapsed sequence of those symbols up
-    to the frame and guesses the most frequent outcome among all trials
-    whose sequence starts the same way (ties: the true one counts half).
+    At frame f the observer knows the run-length-collapsed sequence of those
+    symbols from the start up to f, including that nothing changed for that
+    long (a person who has not come after 4 s is informative). It guesses the
+    most frequent outcome among all trials still running at f whose own
+    sequence up to f is the same (ties: the true one counts in proportion).
     """
-    symbols = []
+    collapsed = []
     for t in trials:
         _, g = sensor_arrays(t)
         g = np.zeros(t.n_frames) if g is None else np.sign(np.round(g[:, 0], 1))
         h = np.zeros(t.n_frames) if t.human_actions is None else t.human_actions
-        symbols.append([(int(a), int(b)) for a, b in zip(h, g)])
-    collapsed = []
-    for s in symbols:
         seq, where = [], []
-        for sym in s:
+        for sym in zip(h.astype(int).tolist(), g.astype(int).tolist()):
             if not seq or seq[-1] != sym:
                 seq.append(sym)
             where.append(len(seq))
@@ -86,7 +85,7 @@ def observer_correct(trials: list[Trial]) -> list[np.ndarray]:
         correct = np.zeros(len(where))
         for f, n in enumerate(where):
             prefix = seq[:n]
-            same = [j for j, (s2, _) in enumerate(collapsed) if s2[:n] == prefix]
+            same = [j for j, (s2, w2) in enumerate(collapsed) if f < len(w2) and s2[:w2[f]] == prefix]
             counts = np.bincount(outcomes[same], minlength=outcomes.max() + 1)
             best = np.flatnonzero(counts == counts.max())
             correct[f] = (1.0 / len(best)) if outcomes[i] in best else 0.0
@@ -159,10 +158,14 @@ def main() -> int:
     parser.add_argument("--channels", type=int, default=32)
     parser.add_argument("--quick", action="store_true", help="a few rows, one seed: a smoke run")
     parser.add_argument("--full", action="store_true", help="every modality row (RGB and Flow alone too)")
+    parser.add_argument("--replot", action="store_true",
+                        help="recompute only the observer curves and the plots from an earlier run's JSON")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs")
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = args.seeds[:1] if args.quick else args.seeds
+    if args.replot:
+        return replot(args)
     task = handover_task()
     rows = configs(args.quick, args.full)
     results: dict[str, list[dict]] = {}
@@ -214,20 +217,43 @@ def main() -> int:
                "summary": summary, "runs": results, "fig_5_7": fig}
     (args.out / f"{prefix}_tables.json").write_text(json.dumps(payload, indent=1))
     (args.out / f"{prefix}_tables.md").write_text(markdown(summary, len(seeds)))
-    if fig["model_progress"]:
-        x = [round(v, 2) for v in np.linspace(0.1, 1.0, 10)]
-        svg_plot({"causal MS-TCN (All, O+H)": (x, np.mean(fig["model_progress"], axis=0).tolist()),
-                  "observer": (x, np.mean(fig["observer_progress"], axis=0).tolist())},
-                 args.out / f"{prefix}_progress.svg", "Outcome accuracy vs task progress", "task progress",
-                 xticks=[(v, f"{round(100 * v)}%") for v in (0.1, 0.2, 0.4, 0.6, 0.8, 1.0)])
-        names = ["idle", "approach", "interact", "retract", "post-idle"]
-        m = np.mean(fig["model_action_end"], axis=0).tolist()
-        o = np.mean(fig["observer_action_end"], axis=0).tolist()
-        xs = list(range(len(m)))
-        svg_plot({"causal MS-TCN (All, O+H)": (xs, m), "observer": (xs, o)},
-                 args.out / f"{prefix}_action_end.svg", "Outcome accuracy at the end of each robot action",
-                 "end of robot action", xticks=[(i, names[i] if i < len(names) else str(i)) for i in xs])
+    plots(fig, args.out, prefix)
     print(markdown(summary, len(seeds)))
+    return 0
+
+
+def plots(fig: dict[str, list], out: Path, prefix: str) -> None:
+    """Fig. 5.7: accuracy by task progress and at the end of each robot action, model vs observer."""
+    if not fig["model_progress"]:
+        return
+    x = [round(v, 2) for v in np.linspace(0.1, 1.0, 10)]
+    svg_plot({"causal MS-TCN (All, O+H)": (x, np.mean(fig["model_progress"], axis=0).tolist()),
+              "observer": (x, np.mean(fig["observer_progress"], axis=0).tolist())},
+             out / f"{prefix}_progress.svg", "Outcome accuracy vs task progress", "task progress",
+             xticks=[(v, f"{round(100 * v)}%") for v in (0.1, 0.2, 0.4, 0.6, 0.8, 1.0)])
+    names = ["idle", "approach", "interact", "retract", "post-idle"]
+    m = np.mean(fig["model_action_end"], axis=0).tolist()
+    o = np.mean(fig["observer_action_end"], axis=0).tolist()
+    xs = list(range(len(m)))
+    svg_plot({"causal MS-TCN (All, O+H)": (xs, m), "observer": (xs, o)},
+             out / f"{prefix}_action_end.svg", "Outcome accuracy at the end of each robot action",
+             "end of robot action", xticks=[(i, names[i] if i < len(names) else str(i)) for i in xs])
+
+
+def replot(args: argparse.Namespace) -> int:
+    """Observer curves recomputed on the same (seeded) test trials; model curves kept from the JSON."""
+    prefix = "segmentation_quick" if args.quick else "segmentation"
+    path = args.out / f"{prefix}_tables.json"
+    payload = json.loads(path.read_text())
+    fig = payload["fig_5_7"]
+    fig["observer_progress"], fig["observer_action_end"] = [], []
+    for seed in payload["settings"]["seeds"]:
+        test = synthetic_handover_dataset(payload["settings"]["test"], seed=200 + seed)
+        observer = observer_correct(test)
+        fig["observer_progress"].append(progress_curve(observer, 10).tolist())
+        fig["observer_action_end"].append(action_end_curve(observer, test))
+    path.write_text(json.dumps(payload, indent=1))
+    plots(fig, args.out, prefix)
     return 0
 
 
