@@ -148,3 +148,25 @@ def test_segmentation_predictor_labels_held_out_trials(tmp_path):
     report = monitor_trial(task, [SilentDetector(task)], held_out[0])
     assert report.actions and all(a.predicted is not None for a in report.actions)
     assert all(0.0 <= a.predicted.confidence <= 1.0 for a in report.actions)
+
+
+def test_segmentation_predictor_on_simulated_handovers():
+    """The simulator's handover_r2h (no video drawn: force-torque, gripper and joints carry the actions)."""
+    simulator = pytest.importorskip("taskmon.simulator")
+    from taskmon.task.loading import load_task
+
+    task = load_task("handover_r2h")
+    kinds = [None, *simulator.simulated_failures(task)]
+    rng = np.random.default_rng(8)
+    trials = [simulator.simulate_trial(task, rng, kinds[i % len(kinds)], fps=15.0, video=False, name=f"s{i}")
+              for i in range(16)]
+    config = {**FAST, "modalities": ["wrench", "gripper", "joints"]}
+    predictor = SegmentationActionPredictor(task, config)
+    predictor.fit(trials[:10])
+    accuracies = []
+    for trial in trials[10:]:
+        truth = trial.actions
+        trial.actions = None
+        fill_missing_timeline(trial, predictor)
+        accuracies.append(frame_accuracy(trial.actions, truth))
+    assert np.mean(accuracies) >= 0.9
