@@ -39,8 +39,13 @@ def time_bin(progress: np.ndarray | float, n_bins: int) -> np.ndarray | int:
 
 
 def fit_progress_stats(values: np.ndarray, bins: np.ndarray, n_bins: int, by: str,
-                       sigma_floor: float) -> ProgressStats:
-    """Mean and spread per bin; empty bins borrow from the nearest filled bin, the pool when none."""
+                       sigma_floor: float, min_count: int = 50, relative_floor: float = 0.5) -> ProgressStats:
+    """Mean and spread per bin; sparse bins borrow from the nearest filled bin, the pool when none.
+
+    A bin needs ``min_count`` values (the overtime bin of an action whose nominal durations barely
+    vary holds a handful of frames: its spread would be far too small), and no bin's spread may
+    fall below ``relative_floor`` times the median spread of the action's bins.
+    """
     values = np.asarray(values, dtype=np.float64)
     bins = np.asarray(bins, dtype=int)
     ok = np.isfinite(values)
@@ -51,7 +56,7 @@ def fit_progress_stats(values: np.ndarray, bins: np.ndarray, n_bins: int, by: st
     sigma = np.full(n_bins, np.nan)
     for b in range(n_bins):
         v = values[bins == b]
-        if len(v) >= 10:
+        if len(v) >= min_count:
             mu[b] = float(np.mean(v))
             sigma[b] = float(np.std(v))
     filled = np.flatnonzero(np.isfinite(mu))
@@ -62,6 +67,7 @@ def fit_progress_stats(values: np.ndarray, bins: np.ndarray, n_bins: int, by: st
                 mu[b], sigma[b] = mu[nearest], sigma[nearest]
             else:
                 mu[b], sigma[b] = pooled_mu, pooled_sd
+    sigma = np.maximum(sigma, relative_floor * float(np.median(sigma)))
     return ProgressStats(mu, np.maximum(sigma, sigma_floor), by)
 
 
