@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,3 +171,34 @@ def test_segmentation_predictor_on_simulated_handovers():
         fill_missing_timeline(trial, predictor)
         accuracies.append(frame_accuracy(trial.actions, truth))
     assert np.mean(accuracies) >= 0.9
+
+
+@pytest.mark.real
+def test_segmentation_predictor_on_real_baxter_bags(real_fixtures):
+    """Real skill tags of the BIRL Baxter bags: learn from three day-2 trials, label two others."""
+    pytest.importorskip("rosbags")
+    from taskmon.task.loading import load_task
+    from taskmon.trial.bags import import_bag, load_mapping
+    from taskmon.trial.trial import Trial
+
+    root = Path(__file__).resolve().parents[1]
+    mapping = load_mapping(root / "tasks" / "bag_mappings" / "birl_baxter.yaml")
+    task = load_task("birl_pick_place")
+
+    def at_10hz(name: str) -> Trial:
+        trial = import_bag(real_fixtures / "birl_baxter_pick_place" / "nominal" / f"{name}.bag", mapping).trial
+        times = np.arange(trial.frame_times[0], trial.frame_times[-1], 0.1)
+        idx = np.searchsorted(trial.frame_times, times, side="right") - 1
+        return Trial(name=name, frame_times=times, streams=trial.streams, joint_names=trial.joint_names,
+                     actions=trial.actions[idx], robot=trial.robot)
+
+    train = [at_10hz(f"day2_s0{i}") for i in (1, 2, 3)]
+    held_out = [at_10hz(n) for n in ("day2_s06", "day2_s07")]
+    predictor = SegmentationActionPredictor(task, {**FAST, "modalities": ["wrench", "gripper", "joints"]})
+    predictor.fit(train)
+    for trial in held_out:
+        truth = trial.actions
+        trial.actions = None
+        fill_missing_timeline(trial, predictor)
+        assert frame_accuracy(trial.actions, truth) >= 0.9, trial.name
+        assert [a for a, _, _, _ in predicted_segments(trial)] == [0, 1, 2, 5, 3, 4, 0]
