@@ -67,6 +67,14 @@ def test_fit_and_monitor_without_a_recorded_timeline(tmp_path, monkeypatch):
         assert "segmentation" in report["timings"]["detectors_ms"]
         for seg in report.get("predicted_human_actions", []):
             Segment.model_validate(seg)
+    # taskmon eval adds the detector's own metrics (outcome accuracy, segmentation scores)
+    assert main(["eval", "--task", str(task_file), "--trials", str(test_dir), "--models", str(models),
+                 "--out", str(tmp_path / "eval"), "--quiet"]) == 0
+    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    extra = metrics["segmentation"]["evaluate"]
+    assert extra["trials"] == 2 and 0.0 <= extra["outcome_accuracy"] <= 1.0
+    assert set(extra["human_actions"]) >= {"frame_accuracy", "f1@10", "f1@25", "f1@50", "edit"}
+    assert "robot_actions" not in extra  # the timelines were predicted: nothing recorded to score against
 
 
 def _defaults() -> dict:

@@ -175,7 +175,8 @@ def evaluate_model(model: SegmentationModel, trials: Sequence[Trial], bins: int 
                 if trial.actions is not None:
                     for k, (_, _, end) in enumerate(action_segments(trial.actions)):
                         end_of_action.setdefault(k, []).append(bool(correct[end]))
-        for head, truth in (("human", trial.human_actions), ("robot", trial.actions)):
+        recorded_actions = None if trial.actions_predicted else trial.actions  # never score against a guess
+        for head, truth in (("human", trial.human_actions), ("robot", recorded_actions)):
             if head in probs and truth is not None:
                 per_head[head][0].append(model.vocab.decode(head, np.argmax(probs[head], axis=1)))
                 per_head[head][1].append(np.asarray(truth)[idx])
