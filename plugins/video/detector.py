@@ -301,6 +301,7 @@ class VideoClassifierDetector(Detector):
         return PreparedTrial("monitor", crops, actions, crop_boxes, sensors)
 
     def action_ended(self, action: ActionState, context: FrameContext) -> Score | None:
+        self._report_dir = context.artifacts_dir if context is not None else None
         if self.model is None or action.id is None or action.id not in self.sampler.relevant_ids:
             return None
         if self.sampler.mode == "single_action":
@@ -321,6 +322,7 @@ class VideoClassifierDetector(Detector):
         return order[-1] if order else None
 
     def trial_ended(self, context: FrameContext | None) -> Score | None:
+        self._report_dir = context.artifacts_dir if context is not None else None
         if self.model is None or not self._buffer:
             return None
         if self.sampler.mode == "single_action" and self._action_probs:
@@ -359,7 +361,7 @@ class VideoClassifierDetector(Detector):
 
     def _write_sheets(self, prepared: PreparedTrial, items: Sequence[_Buffered], clip: np.ndarray,
                       action_name: str | None) -> list[dict[str, Any]]:
-        folder = self.artifacts_dir or (Path(os.environ["TASKMON_ARTIFACTS_DIR"])
+        folder = self.artifacts_dir or getattr(self, "_report_dir", None) or (Path(os.environ["TASKMON_ARTIFACTS_DIR"])
                                         if os.environ.get("TASKMON_ARTIFACTS_DIR") else None)
         if folder is None:
             return []

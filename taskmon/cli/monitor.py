@@ -121,14 +121,15 @@ def monitor_trials(task: TaskModel, models: Models, paths: Sequence[Path], out: 
             from taskmon.tracking.predictor import fill_missing_timeline
 
             fill_missing_timeline(trial, models.action_predictor)
-        report = monitor_trial(task, models.detectors, trial, expected_durations=models.expected_durations,
-                               **monitor_options)
         name = trial.name
         suffix = 2
         while name in used:
             name, suffix = f"{trial.name}_{suffix}", suffix + 1
         used.add(name)
         folder = out / name
+        folder.mkdir(parents=True, exist_ok=True)
+        report = monitor_trial(task, models.detectors, trial, expected_durations=models.expected_durations,
+                               artifacts_dir=folder, **monitor_options)
         write_report(report, folder)
         problems.extend(render(report, trial, folder, html=html, video=video))
         write_report(report, folder)  # again: renderers may have added artifacts

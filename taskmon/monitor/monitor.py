@@ -23,6 +23,7 @@ import math
 import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -46,6 +47,7 @@ from taskmon.monitor.history import ScoreHistory
 from taskmon.monitor.observation import ActionState, Observation
 from taskmon.report.model import (
     ActionReport,
+    Artifact,
     DetectorEvidence,
     Level,
     MonitorHealth,
@@ -137,7 +139,8 @@ class Monitor:
                  warmup_frames: int = 3, stale_after_s: float = 0.5, history_frames: int = 20000,
                  max_actions: int = 5000,
                  fusion: FusionConfig | None = None, feature_classes: dict[str, type[Feature]] | None = None,
-                 timer: Callable[[], float] = _time.perf_counter) -> None:
+                 timer: Callable[[], float] = _time.perf_counter,
+                 artifacts_dir: str | Path | None = None) -> None:
         names = [d.instance_name for d in detectors]
         duplicates = sorted({n for n in names if names.count(n) > 1})
         if duplicates:
@@ -152,6 +155,7 @@ class Monitor:
         self.stale_after_s = float(stale_after_s)
         self.fusion = fusion or FusionConfig.from_task(task, self.detectors)
         self.timer = timer
+        self.artifacts_dir = Path(artifacts_dir) if artifacts_dir is not None else None
         needed = list(dict.fromkeys(f for d in self.detectors for f in getattr(d, "features", ())))
         self.cache = FeatureCache(task, needed, classes=feature_classes)
         self._history_frames = history_frames
@@ -187,6 +191,7 @@ class Monitor:
         self._warnings: list[str] = []
         self._trial_evidence: list[DetectorEvidence] = []
         self._trial_scores: dict[str, DetectorScore] = {}
+        self._artifacts: list[Artifact] = []
         self._finished = False
 
     @property
@@ -228,7 +233,8 @@ class Monitor:
             self._outside_frames += 1
 
         self.cache.begin_frame(observation)
-        context = FrameContext(observation, action, self.cache, self.task, self._trial_start)
+        context = FrameContext(observation, action, self.cache, self.task, self._trial_start,
+                               artifacts_dir=self.artifacts_dir)
         missing = self._missing_inputs(observation, bad_streams)
         scores: dict[str, DetectorScore] = {}
         stale_inputs: set[str] = set()
@@ -335,7 +341,27 @@ class Monitor:
         if not isinstance(raw, (Score, int, float)):
             self._degrade(run, f"{what}() returned {type(raw).__name__}, expected a Score")
             return None
+        if isinstance(raw, Score) and raw.details.get("artifacts"):
+            self._collect_artifacts(run, raw.details["artifacts"])
         return self._guarded(run, what, run.detector.calibrated, raw, action_id)
+
+    def _collect_artifacts(self, run: _DetectorRun, items: Any) -> None:
+        """Files a detector wrote for the report; paths relative to the report folder when inside it."""
+        try:
+            for item in items:
+                artifact = Artifact.model_validate(item)
+                path = Path(artifact.path)
+                if self.artifacts_dir is not None and path.is_absolute():
+                    try:
+                        artifact.path = str(path.relative_to(self.artifacts_dir.resolve()))
+                    except ValueError:
+                        try:
+                            artifact.path = str(path.relative_to(self.artifacts_dir))
+                        except ValueError:
+                            pass
+                self._artifacts.append(artifact)
+        except Exception as exc:  # noqa: BLE001 - a malformed list degrades the report, not the run
+            self._warn(f"{run.detector.instance_name}: ignored malformed artifacts ({type(exc).__name__}: {exc})")
 
     # -- inputs ---------------------------------------------------------------------------
     def _count_nan(self, observation: Observation) -> set[str]:
@@ -482,4 +508,4 @@ class Monitor:
             scores=self.history.timeline() if self._frames else None,
             health=MonitorHealth(frames=self._frames, stale_frames=self._stale_frames, degraded=self.degraded,
                                  nan_readings=dict(sorted(self._inputs.nan.items())), warnings=warnings),
-            timings=timings)
+            timings=timings, artifacts=list(self._artifacts))

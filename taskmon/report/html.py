@@ -415,8 +415,31 @@ figure img{width:100%;border:1px solid #ccc;border-radius:3px}figure.onset img{b
 """
 
 
-def render_html(report: Report, trial: Trial | None = None) -> str:
-    """The report as one HTML document (string)."""
+def artifact_images_html(report: Report, base_dir: Path | None) -> str:
+    """Images detectors wrote for the report (classifier frames and crops), embedded so the page stays whole."""
+    figures = []
+    for artifact in report.artifacts:
+        path = Path(artifact.path)
+        if path.suffix.lower() not in (".jpg", ".jpeg", ".png"):
+            continue
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        try:
+            data = path.read_bytes()
+        except OSError:
+            continue
+        kind = "png" if path.suffix.lower() == ".png" else "jpeg"
+        uri = f"data:image/{kind};base64," + base64.b64encode(data).decode("ascii")
+        where = f" ({esc(artifact.action)})" if artifact.action else ""
+        figures.append(f'<figure style="width:480px"><img src="{uri}" alt="{esc(artifact.kind)}"/>'
+                       f"<figcaption>{esc(artifact.caption or artifact.kind)}{where}</figcaption></figure>")
+    if not figures:
+        return ""
+    return "<h2>What the detectors looked at</h2>\n<div class=\"frames\">" + "".join(figures) + "</div>"
+
+
+def render_html(report: Report, trial: Trial | None = None, base_dir: Path | None = None) -> str:
+    """The report as one HTML document (string); ``base_dir`` resolves relative artifact paths."""
     t0, t1 = _time_range(report, trial)
     axis = _Axis(t0, t1)
     colours = action_colours(report)
@@ -442,6 +465,7 @@ def render_html(report: Report, trial: Trial | None = None) -> str:
 <h2>Key frames</h2>
 {key_frames_html(report, trial, t0)}
 {video_link}
+{artifact_images_html(report, base_dir)}
 <h2>Actions</h2>
 {actions_table(report, t0)}
 <h2>Monitor health and timings</h2>
@@ -458,7 +482,7 @@ def write_html(report: Report, trial: Trial | None, out_dir: str | Path) -> Path
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "report.html"
-    path.write_text(render_html(report, trial), encoding="utf-8")
+    path.write_text(render_html(report, trial, base_dir=out), encoding="utf-8")
     return path
 
 
