@@ -52,6 +52,7 @@ from taskmon.report.model import (
     Level,
     MonitorHealth,
     Report,
+    Segment,
     Timings,
 )
 from taskmon.task.model import TaskModel
@@ -345,6 +346,17 @@ class Monitor:
             self._collect_artifacts(run, raw.details["artifacts"])
         return self._guarded(run, what, run.detector.calibrated, raw, action_id)
 
+    def _predicted_human_actions(self) -> list[Segment]:
+        """What the person did, frame by frame, when a detector predicted it (segmentation nets)."""
+        for name, score in self._trial_scores.items():
+            segments = score.details.get("human_actions")
+            if segments:
+                try:
+                    return [Segment.model_validate(s) for s in segments]
+                except Exception as exc:  # noqa: BLE001 - a malformed list degrades the report only
+                    self._warn(f"{name}: ignored malformed human_actions ({type(exc).__name__}: {exc})")
+        return []
+
     def _collect_artifacts(self, run: _DetectorRun, items: Any) -> None:
         """Files a detector wrote for the report; paths relative to the report folder when inside it."""
         try:
@@ -508,4 +520,5 @@ class Monitor:
             scores=self.history.timeline() if self._frames else None,
             health=MonitorHealth(frames=self._frames, stale_frames=self._stale_frames, degraded=self.degraded,
                                  nan_readings=dict(sorted(self._inputs.nan.items())), warnings=warnings),
-            timings=timings, artifacts=list(self._artifacts))
+            timings=timings, artifacts=list(self._artifacts),
+            predicted_human_actions=self._predicted_human_actions())

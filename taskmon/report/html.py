@@ -128,12 +128,16 @@ def timeline_svg(report: Report, trial: Trial | None, axis: _Axis) -> str:
                          f'<title>frames {s}-{e}</title></rect>')
         rows.append("".join(parts))
         y += 28
-    if report.human_actions:
-        parts = [f'<text x="{LEFT - 8}" y="{y + 15}" class="label" text-anchor="end">human</text>']
-        for seg in report.human_actions:
+    for label, segments in (("human (recorded)", report.human_actions),
+                            ("human (predicted)", report.predicted_human_actions)):
+        if not segments:
+            continue
+        parts = [f'<text x="{LEFT - 8}" y="{y + 15}" class="label" text-anchor="end">{label}</text>']
+        for seg in segments:
             x0, x1 = axis.x(seg.start), axis.x(seg.end)
+            tip = seg.label if seg.confidence is None else f"{seg.label} ({seg.confidence:.0%})"
             parts.append(f'<rect x="{x0:.1f}" y="{y + 4}" width="{max(x1 - x0, 1.5):.1f}" height="16" '
-                         f'fill="#e5e5e5" stroke="#999"><title>{esc(seg.label)}</title></rect>')
+                         f'fill="#e5e5e5" stroke="#999"><title>{esc(tip)}</title></rect>')
             if x1 - x0 > 7 * len(seg.label):
                 parts.append(f'<text x="{(x0 + x1) / 2:.1f}" y="{y + 16}" class="small" text-anchor="middle">'
                              f'{esc(seg.label)}</text>')
