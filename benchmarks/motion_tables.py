@@ -21,10 +21,12 @@ training set, which one outlier frame can inflate). Extra rows report the
 copy baseline, the motion expectation, its combination with the kinematic
 thresholds, and the monitor's own fused score for the task's fusion.
 
-Usage (about 30-60 min on two busy cores for 90 trials):
+Usage (the documented runs; about 40 min each on two busy cores):
 
-    python benchmarks/motion_tables.py --task bookshelf_place --trials 90 --seed 7 --out runs/bookshelf
-    python benchmarks/motion_tables.py --task handover_r2h --trials 90 --seed 7 --out runs/handover
+    python benchmarks/motion_tables.py --task bookshelf_place --trials 90 --seed 7 --out runs/bookshelf \
+        --epochs 2 --max-pairs 3000 --subset 20 5 10 4
+    python benchmarks/motion_tables.py --task handover_r2h --trials 90 --seed 7 --out runs/handover \
+        --epochs 2 --max-pairs 3000 --subset 20 5 10 5
 """
 
 from __future__ import annotations
@@ -47,23 +49,47 @@ VARIANTS = {"plain": "OF", "registered": "Registered OF", "masked": "Masked OF",
 COMBOS = [(False, False), (True, False), (False, True), (True, True)]  # (body, camera)
 
 
-def detectors_for(variants: list[str], epochs: int | None) -> list[dict]:
+def detectors_for(variants: list[str], epochs: int | None, max_pairs: int | None = None) -> list[dict]:
     network = {"epochs": epochs} if epochs else {}
+    extra = {"max_train_pairs": max_pairs} if max_pairs else {}
     specs: list[dict] = [{"type": "camera_residual", "name": "e_c"}, {"type": "body_residual", "name": "e_b"},
                          {"type": "motion_expectation", "name": "motion_expectation"},
                          {"type": "flow_prediction", "name": "of_copy", "config": {"model": "copy", "variant": "masked"}}]
     for v in variants:
-        specs.append({"type": "flow_prediction", "name": f"of_{v}", "config": {"variant": v, "network": network}})
+        specs.append({"type": "flow_prediction", "name": f"of_{v}",
+                      "config": {"variant": v, "network": network, **extra}})
     return specs
 
 
-def write_task(task: str, out: Path, variants: list[str], epochs: int | None, fusion: str) -> Path:
+def write_task(task: str, out: Path, variants: list[str], epochs: int | None, fusion: str,
+               max_pairs: int | None = None) -> Path:
     data = yaml.safe_load(resolve_task_path(task).read_text())
-    data["detectors"] = detectors_for(variants, epochs)
+    data["detectors"] = detectors_for(variants, epochs, max_pairs)
     data["fusion"] = {"strategy": fusion}
     path = out / f"{data['task']}_motion.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
+
+
+def subset(data: Path, out: Path, train: int, val: int, nominal: int, per_mode: int) -> Path:
+    """A smaller dataset (symbolic links): the first train/val trials, and per outcome the first test trials."""
+    from taskmon.trial.layouts import load_trial
+
+    split = json.loads((data / "split.json").read_text())
+    by_mode: dict[str, list[str]] = {}
+    for name in split["test"]:
+        labels = load_trial(data / name).labels
+        by_mode.setdefault(labels.outcome_name or "nominal", []).append(name)
+    test = [n for mode, names in by_mode.items() for n in names[: nominal if mode == "nominal" else per_mode]]
+    chosen = {"train": split["train"][:train], "val": split["val"][:val], "test": test}
+    out.mkdir(parents=True, exist_ok=True)
+    for names in chosen.values():
+        for name in names:
+            link = out / name
+            if not link.exists():
+                link.symlink_to((data / name).resolve())
+    (out / "split.json").write_text(json.dumps(chosen, indent=1))
+    return out
 
 
 def sh(cmd: list[str]) -> float:
@@ -128,9 +154,13 @@ def main() -> int:
     ap.add_argument("--data", type=Path, default=None, help="existing simulated dataset (skip simulate)")
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS))
     ap.add_argument("--epochs", type=int, default=None, help="U-Net epochs (default: the detector's)")
+    ap.add_argument("--max-pairs", type=int, default=None, help="U-Net training pairs (default: the detector's)")
     ap.add_argument("--fusion", default="binary_threshold")
     ap.add_argument("--strategy", default="binary", choices=["binary", "mean"])
     ap.add_argument("--skip-fit", action="store_true")
+    ap.add_argument("--subset", nargs=4, type=int, metavar=("TRAIN", "VAL", "NOMINAL", "PER_MODE"), default=None,
+                    help="evaluate on a subset: training / validation trials, nominal test trials, test trials "
+                         "per failure mode (the documented runs: 20 5 10 4 for Bookshelf, 20 5 10 5 for Handover)")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     data = args.data or args.out / "data"
@@ -138,7 +168,9 @@ def main() -> int:
     if not (data / "split.json").exists():
         timings["simulate_s"] = sh(["taskmon", "simulate", "--task", args.task, "--trials", str(args.trials),
                                     "--seed", str(args.seed), "--out", str(data)])
-    task_file = write_task(args.task, args.out, args.variants, args.epochs, args.fusion)
+    if args.subset:
+        data = subset(data, args.out / "subset", *args.subset)
+    task_file = write_task(args.task, args.out, args.variants, args.epochs, args.fusion, args.max_pairs)
     models, evaluation = args.out / "models", args.out / "eval"
     if not args.skip_fit:
         timings["fit_s"] = sh(["taskmon", "fit", "--task", str(task_file), "--trials", str(data), "--out", str(models)])
