@@ -137,10 +137,6 @@ failure_modes:
     signatures: [camera_residual, flow_prediction]
 detectors:
   - type: expectations
-  # motion residuals (thesis chapter 4; docs/motion.md): kinematic ones force an alarm under binary_threshold
-  - type: camera_residual
-  - type: body_residual
-  - type: flow_prediction
-    config: {variant: masked}
-  - type: motion_expectation
+  # motion detectors (camera_residual, body_residual, flow_prediction, motion_expectation) are
+  # selectable here; see docs/motion.md (not on by default: their trial-level false-alarm rate is high)
 fusion: {strategy: max}
