@@ -22,12 +22,15 @@ point: nobody came to take the object). ``Action.motions.scene`` refines it
 per region: ``none`` checks only for unexpected motion, ``some`` checks both
 and ``any`` skips the region; regions not listed are checked both ways.
 
-Raw score: the largest standardised deviation (z) over regions and checks;
-the evidence names the region, the action and the numbers.
+Raw score: the largest standardised deviation (z) over regions and checks,
+averaged over the last ``window`` frames (15, causal: a failure lasts, noise
+flickers); the evidence names the region, the action and the numbers of the
+current frame.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -76,6 +79,8 @@ class MotionExpectationDetector(Detector):
             "compensate_camera": True,
             "smooth": 0.5,  # EMA factor on the per-frame magnitude (0 = none)
             "peak_fraction": 0.01,  # "peak" = magnitude exceeded by this fraction of the region's pixels
+            # raw score = mean deviation over the last `window` frames (causal): a failure lasts, noise flickers
+            "window": 15,
         }
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
@@ -132,6 +137,7 @@ class MotionExpectationDetector(Detector):
 
     # -- per-frame statistics -------------------------------------------------------------
     def reset(self) -> None:
+        self._recent: deque[float] = deque(maxlen=max(int(self.config.get("window", 1)), 1))
         self._action_key: tuple[int | None, float] | None = None
         self._cumulative: dict[str, float] = {}
         self._smoothed: dict[str, float] = {}
@@ -272,7 +278,10 @@ class MotionExpectationDetector(Detector):
                     best = (float(z), sentence)
         if best is None:
             return None
-        return Score(value=best[0], evidence=best[1], details={"regions": per_region, "progress": progress})
+        self._recent.append(best[0])
+        value = float(np.mean(self._recent))
+        return Score(value=value, evidence=best[1],
+                     details={"regions": per_region, "progress": progress, "frame_deviation": best[0]})
 
     # -- persistence -----------------------------------------------------------------------
     def extra_state(self) -> dict[str, Any]:
