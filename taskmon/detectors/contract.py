@@ -15,7 +15,6 @@ book is not normal while idle.
 
 from __future__ import annotations
 
-import json
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -28,6 +27,12 @@ import numpy as np
 from taskmon.errors import ModelFileError
 from taskmon.features.cache import FeatureCache
 from taskmon.monitor.observation import ActionState, Observation, observations_from_trial
+from taskmon.saved_models import (
+    check_type_and_version,
+    read_marked_json,
+    read_marked_tensors,
+    write_marked,
+)
 from taskmon.task.model import TaskModel
 from taskmon.tracking.timeline import TimelineTracker
 from taskmon.trial.trial import Trial
@@ -35,7 +40,6 @@ from taskmon.trial.trial import Trial
 FORMAT = "taskmon-detector"
 FORMAT_VERSION = 1
 CONFIG_FILE = "detector.json"
-TENSOR_FILE = "tensors.safetensors"
 
 
 @dataclass
@@ -273,14 +277,7 @@ class Detector(ABC):
 
     def save(self, folder: str | Path) -> Path:
         """Write ``folder/detector.json`` and ``folder/tensors.safetensors``."""
-        from safetensors.numpy import save_file
-
-        out = Path(folder)
-        out.mkdir(parents=True, exist_ok=True)
-        tensors = {k: _as_numpy(v) for k, v in self.state_tensors().items()}
-        save_file(tensors, str(out / TENSOR_FILE), metadata={"format": FORMAT, "type": self.name})
         meta = {
-            "format": FORMAT,
             "format_version": FORMAT_VERSION,
             "type": self.name,
             "version": self.version,
@@ -291,19 +288,14 @@ class Detector(ABC):
             "calibration": self.calibration.to_json() if self.calibration else None,
             "state": self.extra_state(),
         }
-        (out / CONFIG_FILE).write_text(json.dumps(meta, indent=1, default=_json_default))
-        return out
+        return write_marked(folder, CONFIG_FILE, FORMAT, meta, self.state_tensors())
 
     @classmethod
     def load(cls, folder: str | Path, task: TaskModel) -> Detector:
         """Load a detector saved by :meth:`save`; refuse files taskmon did not write."""
         folder = Path(folder)
         meta = read_detector_meta(folder)
-        if meta["type"] != cls.name:
-            raise ModelFileError(f"{folder / CONFIG_FILE}: holds a {meta['type']!r} detector, not {cls.name!r}")
-        if str(meta.get("version")) != str(cls.version):
-            raise ModelFileError(f"{folder / CONFIG_FILE}: written by {cls.name} version {meta.get('version')}, "
-                                 f"this is version {cls.version}; refit the detector")
+        check_type_and_version(meta, folder / CONFIG_FILE, cls.name, cls.version, "detector")
         detector = cls(task, meta.get("config") or {}, instance_name=meta.get("instance_name"))
         detector.fitted = bool(meta.get("fitted", True))
         if meta.get("calibration"):
@@ -317,52 +309,11 @@ class Detector(ABC):
 
 
 def read_detector_meta(folder: Path) -> dict[str, Any]:
-    path = folder / CONFIG_FILE
-    if not path.exists():
-        raise ModelFileError(f"{path}: no saved detector here (missing {CONFIG_FILE})")
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ModelFileError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ModelFileError(f"{path}: not a taskmon detector file (refusing to load foreign files)")
-    if meta.get("format_version") != FORMAT_VERSION or "type" not in meta:
-        raise ModelFileError(f"{path}: unsupported detector file version {meta.get('format_version')!r}")
-    return meta
+    return read_marked_json(Path(folder) / CONFIG_FILE, FORMAT, FORMAT_VERSION, "detector")
 
 
 def read_tensors(folder: Path) -> dict[str, np.ndarray]:
-    from safetensors import SafetensorError
-    from safetensors.numpy import load_file
-
-    path = folder / TENSOR_FILE
-    if not path.exists():
-        raise ModelFileError(f"{path}: missing tensor file")
-    try:
-        from safetensors import safe_open
-
-        with safe_open(str(path), framework="numpy") as f:
-            if (f.metadata() or {}).get("format") != FORMAT:
-                raise ModelFileError(f"{path}: not written by taskmon (refusing to load foreign tensors)")
-        return load_file(str(path))
-    except SafetensorError as exc:
-        raise ModelFileError(f"{path}: corrupt safetensors file ({exc})") from None
-
-
-def _as_numpy(value: Any) -> np.ndarray:
-    if hasattr(value, "detach"):
-        value = value.detach().cpu().numpy()
-    return np.ascontiguousarray(np.asarray(value))
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"cannot store {type(value).__name__} in a detector's JSON config")
+    return read_marked_tensors(Path(folder), FORMAT)
 
 
 def replay(detector: Detector, trial: Trial, cache: FeatureCache | None = None,

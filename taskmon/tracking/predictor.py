@@ -15,7 +15,6 @@ pickle). Core never imports a predictor by name.
 
 from __future__ import annotations
 
-import json
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from importlib.metadata import entry_points
@@ -25,6 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from taskmon.errors import ModelFileError, PluginError, TrialError
+from taskmon.saved_models import check_type_and_version, read_marked_json, read_marked_tensors, write_marked
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial, action_segments
 
@@ -32,7 +32,6 @@ PREDICTOR_GROUP = "taskmon.action_predictors"
 FORMAT = "taskmon-action-predictor"
 FORMAT_VERSION = 1
 CONFIG_FILE = "predictor.json"
-TENSOR_FILE = "tensors.safetensors"
 
 
 class ActionPredictor(ABC):
@@ -79,63 +78,25 @@ class ActionPredictor(ABC):
 
     def save(self, folder: str | Path) -> Path:
         """Write ``folder/predictor.json`` and ``folder/tensors.safetensors``."""
-        from safetensors.numpy import save_file
-
-        out = Path(folder)
-        out.mkdir(parents=True, exist_ok=True)
-        tensors = {k: _as_numpy(v) for k, v in self.state_tensors().items()}
-        save_file(tensors, str(out / TENSOR_FILE), metadata={"format": FORMAT, "type": self.name})
-        meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "type": self.name, "version": self.version,
+        meta = {"format_version": FORMAT_VERSION, "type": self.name, "version": self.version,
                 "task": self.task.task, "config": self.config, "fitted": self.fitted, "state": self.extra_state()}
-        (out / CONFIG_FILE).write_text(json.dumps(meta, indent=1, default=_json_default))
-        return out
+        return write_marked(folder, CONFIG_FILE, FORMAT, meta, self.state_tensors())
 
     @classmethod
     def load(cls, folder: str | Path, task: TaskModel) -> ActionPredictor:
         """Load a predictor saved by :meth:`save`; refuse files taskmon did not write."""
         folder = Path(folder)
         meta = read_predictor_meta(folder)
-        if meta["type"] != cls.name:
-            raise ModelFileError(f"{folder / CONFIG_FILE}: holds a {meta['type']!r} predictor, not {cls.name!r}")
-        if str(meta.get("version")) != str(cls.version):
-            raise ModelFileError(f"{folder / CONFIG_FILE}: written by {cls.name} version {meta.get('version')}, "
-                                 f"this is version {cls.version}; refit the action predictor")
+        check_type_and_version(meta, folder / CONFIG_FILE, cls.name, cls.version, "action predictor")
         predictor = cls(task, meta.get("config") or {})
         predictor.fitted = bool(meta.get("fitted", True))
-        predictor.load_state_tensors(_read_tensors(folder))
+        predictor.load_state_tensors(read_marked_tensors(folder, FORMAT))
         predictor.load_extra_state(meta.get("state") or {})
         return predictor
 
 
 def read_predictor_meta(folder: Path) -> dict[str, Any]:
-    path = Path(folder) / CONFIG_FILE
-    if not path.exists():
-        raise ModelFileError(f"{path}: no saved action predictor here (missing {CONFIG_FILE})")
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ModelFileError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ModelFileError(f"{path}: not a taskmon action-predictor file (refusing to load foreign files)")
-    if meta.get("format_version") != FORMAT_VERSION or "type" not in meta:
-        raise ModelFileError(f"{path}: unsupported action-predictor file version {meta.get('format_version')!r}")
-    return meta
-
-
-def _read_tensors(folder: Path) -> dict[str, np.ndarray]:
-    from safetensors import SafetensorError, safe_open
-    from safetensors.numpy import load_file
-
-    path = folder / TENSOR_FILE
-    if not path.exists():
-        raise ModelFileError(f"{path}: missing tensor file")
-    try:
-        with safe_open(str(path), framework="numpy") as f:
-            if (f.metadata() or {}).get("format") != FORMAT:
-                raise ModelFileError(f"{path}: not written by taskmon (refusing to load foreign tensors)")
-        return load_file(str(path))
-    except SafetensorError as exc:
-        raise ModelFileError(f"{path}: corrupt safetensors file ({exc})") from None
+    return read_marked_json(Path(folder) / CONFIG_FILE, FORMAT, FORMAT_VERSION, "action-predictor")
 
 
 # -- discovery ------------------------------------------------------------------------
@@ -239,18 +200,3 @@ def predicted_segments(trial: Trial) -> list[tuple[int, int, int, float]]:
     return [(a, s, e, 1.0 if conf is None else float(np.mean(conf[s:e + 1])))
             for a, s, e in action_segments(trial.actions)]
 
-
-def _as_numpy(value: Any) -> np.ndarray:
-    if hasattr(value, "detach"):
-        value = value.detach().cpu().numpy()
-    return np.ascontiguousarray(np.asarray(value))
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"cannot store {type(value).__name__} in an action predictor's JSON config")

@@ -1,0 +1,92 @@
+"""Files taskmon writes for learned models: a marked JSON config and marked safetensors.
+
+Detectors and action predictors save the same way: ``<name>.json`` with a
+``format`` marker and version, and ``tensors.safetensors`` whose metadata
+carries the same marker. Loading refuses any file without the marker, so a
+models folder can never execute or trust something taskmon did not write
+(and nothing is ever pickled).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from taskmon.errors import ModelFileError
+
+TENSOR_FILE = "tensors.safetensors"
+
+
+def as_numpy(value: Any) -> np.ndarray:
+    """A torch tensor or array-like as a contiguous numpy array."""
+    if hasattr(value, "detach"):
+        value = value.detach().cpu().numpy()
+    return np.ascontiguousarray(np.asarray(value))
+
+
+def json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot store {type(value).__name__} in a model's JSON config")
+
+
+def write_marked(folder: str | Path, config_file: str, fmt: str, meta: Mapping[str, Any],
+                 tensors: Mapping[str, Any]) -> Path:
+    """Write ``folder/config_file`` (meta plus the format marker) and the marked tensors."""
+    from safetensors.numpy import save_file
+
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays = {k: as_numpy(v) for k, v in tensors.items()}
+    save_file(arrays, str(out / TENSOR_FILE), metadata={"format": fmt, "type": str(meta.get("type", ""))})
+    (out / config_file).write_text(json.dumps({**meta, "format": fmt}, indent=1, default=json_default))
+    return out
+
+
+def read_marked_json(path: Path, fmt: str, version: int, what: str) -> dict[str, Any]:
+    """Read a config written by :func:`write_marked`; ``what`` names the kind of model in errors."""
+    if not path.exists():
+        raise ModelFileError(f"{path}: no saved {what} here (missing {path.name})")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelFileError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != fmt:
+        raise ModelFileError(f"{path}: not a taskmon {what} file (refusing to load foreign files)")
+    if meta.get("format_version") != version or "type" not in meta:
+        raise ModelFileError(f"{path}: unsupported {what} file version {meta.get('format_version')!r}")
+    return meta
+
+
+def read_marked_tensors(folder: Path, fmt: str) -> dict[str, np.ndarray]:
+    """Read tensors written by :func:`write_marked`; refuse foreign or corrupt files."""
+    from safetensors import SafetensorError, safe_open
+    from safetensors.numpy import load_file
+
+    path = folder / TENSOR_FILE
+    if not path.exists():
+        raise ModelFileError(f"{path}: missing tensor file")
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            if (f.metadata() or {}).get("format") != fmt:
+                raise ModelFileError(f"{path}: not written by taskmon (refusing to load foreign tensors)")
+        return load_file(str(path))
+    except SafetensorError as exc:
+        raise ModelFileError(f"{path}: corrupt safetensors file ({exc})") from None
+
+
+def check_type_and_version(meta: Mapping[str, Any], path: Path, name: str, version: str, what: str) -> None:
+    """The saved model must be of this class's type and version."""
+    if meta["type"] != name:
+        raise ModelFileError(f"{path}: holds a {meta['type']!r} {what}, not {name!r}")
+    if str(meta.get("version")) != str(version):
+        raise ModelFileError(f"{path}: written by {name} version {meta.get('version')}, this is version "
+                             f"{version}; refit the {what}")
