@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from taskmon.trial.trial import action_segments
+
 #: Sampling strategies of the frame-selection ablation (thesis Table 6.2).
 MODES = ("uniform", "action_subset", "single_action")
 #: Training augmentations: variable frame rate aligned with actions, or a random dense window.
@@ -94,13 +96,7 @@ class ActionClip:
 
 def segments(actions: np.ndarray) -> list[tuple[int, int, int]]:
     """Runs of equal action ids: (id, first frame, last frame inclusive)."""
-    actions = np.asarray(actions)
-    if len(actions) == 0:
-        return []
-    change = np.flatnonzero(np.diff(actions) != 0) + 1
-    starts = np.concatenate([[0], change])
-    ends = np.concatenate([change - 1, [len(actions) - 1]])
-    return [(int(actions[s]), int(s), int(e)) for s, e in zip(starts, ends)]
+    return action_segments(actions)
 
 
 def single_action_clips(actions: np.ndarray | None, relevant_ids: Sequence[int], n: int,
