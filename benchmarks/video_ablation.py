@@ -1,6 +1,6 @@
 """Frame-selection ablation of thesis Table 6.2 on simulated pick-and-place failures.
 
-    python benchmarks/video_ablation.py [--seeds 0 1 2] [--train 96] [--test 64] [--epochs 12]
+    python benchmarks/video_ablation.py [--data toy|simulator] [--seeds 0 1 2] [--train 96] [--test 64]
 
 Rows (each trained and tested on the same data, mean and spread over seeds):
 
@@ -14,10 +14,23 @@ Rows (each trained and tested on the same data, mean and spread over seeds):
 ``--with-random`` adds the random-window augmentation (Table 6.3). Data:
 ``--data toy`` (default) draws the ARMBench-like toy pick-and-place of
 ``taskmon_plugins.video.toy`` (deconstruction while carried, open while
-placed, clutter outside the ROIs); ``--data simulator`` uses
-``taskmon.simulator`` with ``--task`` when the simulator has a pick-and-place
-scenario. Writes a JSON file and prints a Markdown table (F1 = macro F1
-over failure modes; recall and FPR per mode).
+placed, clutter outside the ROIs), a fresh dataset per seed.
+``--data simulator`` renders ``--task`` (default armbench_pick_place) with
+``taskmon.simulator`` at ``--sim-size`` (160x120) once into ``--cache``
+(/tmp/taskmon_video_ablation, reused by every seed, row and later run with
+the same settings; nominal and each classified mode equally often), splits
+it stratified by outcome into ``--train`` / ``--test`` trials, and trains
+every row of every seed on that same split. Crops come from the YAML's
+per-action ROIs and are resized to ``--size``. The classifier's outputs are
+the defect types of the thesis (open, deconstruction; one sigmoid each); slip
+and empty grasp are left to the sensor expectations and not simulated
+(``--modes`` changes this). Writes a JSON file and prints a Markdown table
+(F1 = macro F1 over failure modes; recall and FPR per mode).
+
+Simulator run documented in docs/video.md::
+
+    python benchmarks/video_ablation.py --data simulator --seeds 0 1 2 --train 300 --test 120 \
+        --frames 16 --size 48 --width 16 --epochs 20 --patience 5
 """
 
 from __future__ import annotations
@@ -53,26 +66,81 @@ RANDOM_ROW = ("+ train + test aug. (random)", {"sampling": "action_subset", "cro
                                                "train_augmentation": "random", "test_augmentation": "random"})
 
 
-def datasets(kind: str, task_name: str | None, seed: int, n_train: int, n_test: int) -> tuple[Any, list, list]:
+def video_task(task: Any, modes: Sequence[str] | None) -> Any:
+    """The task as the classifier sees it: only the failure modes it is asked to recognise.
+
+    The thesis classifies ARMBench's video defects, open and deconstruction, with one binary output
+    each. The simulator also produces slip and empty grasp, which the YAML leaves to the sensor
+    expectations (their ``signatures`` hold no ``video_classifier``), and multi_pick is not simulated;
+    by default the outputs are the simulated modes whose signatures name the video classifier, and
+    only nominal trials and trials of those modes are simulated (``--modes`` changes the list).
+    """
+    from taskmon.simulator import simulated_failures
+
+    simulated = simulated_failures(task)
+    if modes:
+        unknown = [m for m in modes if m not in simulated]
+        if unknown:
+            raise SystemExit(f"--modes {unknown}: the simulator produces {simulated} for {task.task}")
+        chosen = list(modes)
+    else:
+        chosen = [m.name for m in task.failure_modes
+                  if m.name in simulated and "video_classifier" in (m.signatures or [])]
+    return task.model_copy(update={"failure_modes": [m for m in task.failure_modes if m.name in chosen]})
+
+
+def simulated_split(task: Any, n_train: int, n_test: int, data_seed: int, size: tuple[int, int],
+                    fps: float | None, cache: Path) -> tuple[list[Trial], list[Trial]]:
+    """Simulate once into ``cache`` (reused by every seed and row, and by later runs with the same
+    settings), then split stratified by outcome: the same train and test trials for every seed, so the
+    seeds vary the network's initialisation and the clip draws, not the data."""
+    from taskmon.simulator import simulate_dataset
+    from taskmon.trial.layouts import load_trial
+
+    n = n_train + n_test
+    modes = [m.name for m in task.failure_modes]
+    meta = {"task": task.task, "n": n, "seed": data_seed, "size": list(size), "fps": fps, "modes": modes,
+            "failure_rate": balanced_failure_rate(len(modes))}
+    folder = cache / f"{task.task}_{'-'.join(modes)}_n{n}_s{data_seed}_{size[0]}x{size[1]}_fps{fps or 'cam'}"
+    stamp = folder / "ablation_dataset.json"
+    if not (stamp.exists() and json.loads(stamp.read_text()) == meta):
+        start = time.perf_counter()
+        summary = simulate_dataset(task, n, seed=data_seed, out=folder, failure_rate=meta["failure_rate"],
+                                   size=size, fps=fps, workers=2)
+        stamp.write_text(json.dumps(meta))
+        print(f"simulated {summary['outcomes']} into {folder} in {time.perf_counter() - start:.0f} s", flush=True)
+    else:
+        print(f"reusing the simulated dataset in {folder}", flush=True)
+    trials = [load_trial(p) for p in sorted(folder.glob("trial_*"))]
+    by_outcome: dict[int, list[Trial]] = {}
+    for t in trials:
+        by_outcome.setdefault(int(t.labels.outcome or 0), []).append(t)
+    train: list[Trial] = []
+    test: list[Trial] = []
+    for group in by_outcome.values():
+        k = int(round(len(group) * n_train / n))
+        train += group[:k]
+        test += group[k:]
+    return train, test
+
+
+def balanced_failure_rate(n_modes: int) -> float:
+    """Failure rate that makes nominal as frequent as each failure mode (balanced classes)."""
+    return n_modes / (n_modes + 1)
+
+
+def datasets(kind: str, task_name: str | None, seed: int, args: argparse.Namespace) -> tuple[Any, list, list]:
     if kind == "toy":
         from taskmon_plugins.video.toy import toy_dataset, toy_task
 
-        return toy_task(), toy_dataset(n_train, seed=1000 + seed), toy_dataset(n_test, seed=2000 + seed)
-    from taskmon.simulator.dataset import simulate_trial, simulated_failures
+        return toy_task(), toy_dataset(args.train, seed=1000 + seed), toy_dataset(args.test, seed=2000 + seed)
     from taskmon.task.loading import load_task
 
-    task = load_task(task_name or "armbench_pick_place")
-    modes = simulated_failures(task)
-    rng = np.random.default_rng(seed)
-
-    def draw(n: int, prefix: str) -> list[Trial]:
-        out = []
-        for k in range(n):
-            failure = None if rng.random() < 0.5 or not modes else str(rng.choice(modes))
-            out.append(simulate_trial(task, rng, failure, size=(160, 120), name=f"{prefix}{k:04d}"))
-        return out
-
-    return task, draw(n_train, f"s{seed}_train_"), draw(n_test, f"s{seed}_test_")
+    task = video_task(load_task(task_name or "armbench_pick_place"), args.modes)
+    width, height = (int(v) for v in args.sim_size.lower().split("x"))
+    train, test = simulated_split(task, args.train, args.test, args.data_seed, (width, height), args.fps,
+                                  Path(args.cache))
+    return task, train, test
 
 
 class CachedPreparation:
@@ -156,6 +224,14 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--data", choices=("toy", "simulator"), default="toy")
     parser.add_argument("--task", default=None, help="task for --data simulator (default armbench_pick_place)")
+    parser.add_argument("--modes", nargs="*", default=None,
+                        help="--data simulator: failure modes to classify (default: simulated modes whose "
+                             "signatures name video_classifier; armbench: open, deconstruction)")
+    parser.add_argument("--sim-size", default="160x120", help="--data simulator: rendered WIDTHxHEIGHT")
+    parser.add_argument("--fps", type=float, default=None, help="--data simulator: frame rate (camera's)")
+    parser.add_argument("--data-seed", type=int, default=7, help="--data simulator: dataset seed")
+    parser.add_argument("--cache", default="/tmp/taskmon_video_ablation",
+                        help="--data simulator: folder the simulated dataset is written to and reused from")
     parser.add_argument("--with-random", action="store_true", help="add the random-window augmentation row")
     parser.add_argument("--rows", type=int, nargs="*", default=None, help="only these row ids (1-based)")
     parser.add_argument("--out", default="video_ablation.json")
@@ -167,16 +243,21 @@ def main() -> None:
               "patience": args.patience, "threads": args.threads, "progress": False, "batch_size": 8}
     runs: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in rows}
     modes: list[str] = []
+    cache = CachedPreparation()
     for seed in args.seeds:
-        task, train, test = datasets(args.data, args.task, seed, args.train, args.test)
+        task, train, test = datasets(args.data, args.task, seed, args)
         modes = [m.name for m in sorted(task.failure_modes, key=lambda m: m.class_id)]
-        cache = CachedPreparation()
+        if args.data == "toy":  # a fresh toy dataset per seed (same trial names): prepare it again
+            cache = CachedPreparation()
         for label, config in rows:
             result = run_row(task, {**common, **config, "seed": seed}, train, test, cache)
             runs[label].append(result)
             print(f"seed {seed} {label:32s} F1 {100 * result['f1']:.1f}  fit {result['fit_s']:.0f} s "
                   f"({result['epochs']} epochs)", flush=True)
     results = {"data": args.data, "seeds": args.seeds, "train_trials": args.train, "test_trials": args.test,
+               "simulator": None if args.data == "toy" else {"task": args.task or "armbench_pick_place",
+                                                             "modes": modes, "size": args.sim_size,
+                                                             "fps": args.fps, "data_seed": args.data_seed},
                "common": common,
                "rows": {label: {"config": dict(config), "summary": summarise(runs[label]), "runs": runs[label]}
                         for label, config in rows}}
