@@ -182,7 +182,7 @@ def run_row(task: Any, config: dict[str, Any], train: Sequence[Trial], test: Seq
 
 
 def summarise(runs: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    keys = [k for k in runs[0] if isinstance(runs[0][k], (int, float))]
+    keys = [k for k in runs[0] if isinstance(runs[0][k], (int, float)) and k != "seed"]
     summary = {}
     for k in keys:
         values = [float(r[k]) for r in runs if np.isfinite(r[k])]
@@ -244,6 +244,7 @@ def main() -> None:
     runs: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in rows}
     modes: list[str] = []
     cache = CachedPreparation()
+    results: dict[str, Any] = {}
     for seed in args.seeds:
         task, train, test = datasets(args.data, args.task, seed, args)
         modes = [m.name for m in sorted(task.failure_modes, key=lambda m: m.class_id)]
@@ -251,17 +252,19 @@ def main() -> None:
             cache = CachedPreparation()
         for label, config in rows:
             result = run_row(task, {**common, **config, "seed": seed}, train, test, cache)
-            runs[label].append(result)
+            runs[label].append({"seed": seed, **result})
             print(f"seed {seed} {label:32s} F1 {100 * result['f1']:.1f}  fit {result['fit_s']:.0f} s "
                   f"({result['epochs']} epochs)", flush=True)
-    results = {"data": args.data, "seeds": args.seeds, "train_trials": args.train, "test_trials": args.test,
-               "simulator": None if args.data == "toy" else {"task": args.task or "armbench_pick_place",
-                                                             "modes": modes, "size": args.sim_size,
-                                                             "fps": args.fps, "data_seed": args.data_seed},
-               "common": common,
-               "rows": {label: {"config": dict(config), "summary": summarise(runs[label]), "runs": runs[label]}
-                        for label, config in rows}}
-    Path(args.out).write_text(json.dumps(results, indent=1))
+            # written after every row: a run cut short on a shared machine keeps what it finished
+            results = {"data": args.data, "seeds": args.seeds, "train_trials": args.train,
+                       "test_trials": args.test, "modes": modes,
+                       "simulator": None if args.data == "toy" else {
+                           "task": args.task or "armbench_pick_place", "size": args.sim_size, "fps": args.fps,
+                           "data_seed": args.data_seed},
+                       "common": common,
+                       "rows": {lab: {"config": dict(cfg), "summary": summarise(runs[lab]), "runs": runs[lab]}
+                                for lab, cfg in rows if runs[lab]}}
+            Path(args.out).write_text(json.dumps(results, indent=1))
     print()
     print(markdown(results, modes))
 
