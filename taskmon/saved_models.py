@@ -21,6 +21,28 @@ from taskmon.errors import ModelFileError
 TENSOR_FILE = "tensors.safetensors"
 
 
+class LearnedState:
+    """The persistence hooks shared by detectors and action predictors.
+
+    Learned arrays go through :meth:`state_tensors` (saved as safetensors),
+    small JSON-able state through :meth:`extra_state`; never pickle.
+    """
+
+    def state_tensors(self) -> dict[str, np.ndarray]:
+        """Learned arrays to save (numpy arrays or torch tensors)."""
+        return {}
+
+    def load_state_tensors(self, tensors: Mapping[str, np.ndarray]) -> None:
+        """Restore learned arrays saved by :meth:`state_tensors`."""
+
+    def extra_state(self) -> dict[str, Any]:
+        """Small JSON-able learned state."""
+        return {}
+
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`extra_state` returned."""
+
+
 def as_numpy(value: Any) -> np.ndarray:
     """A torch tensor or array-like as a contiguous numpy array."""
     if hasattr(value, "detach"):

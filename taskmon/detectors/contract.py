@@ -28,6 +28,7 @@ from taskmon.errors import ModelFileError
 from taskmon.features.cache import FeatureCache
 from taskmon.monitor.observation import ActionState, Observation, observations_from_trial
 from taskmon.saved_models import (
+    LearnedState,
     check_type_and_version,
     read_marked_json,
     read_marked_tensors,
@@ -154,7 +155,7 @@ class DetectorScore:
 ProgressCallback = Callable[[int, int], None]
 
 
-class Detector(ABC):
+class Detector(LearnedState, ABC):
     """Base class of every detector plugin.
 
     Subclasses set the class attributes, implement :meth:`score_frame`, and
@@ -261,20 +262,6 @@ class Detector(ABC):
         return {}
 
     # -- persistence --------------------------------------------------------------------
-    def state_tensors(self) -> dict[str, np.ndarray]:
-        """Learned arrays to save (numpy arrays or torch tensors)."""
-        return {}
-
-    def load_state_tensors(self, tensors: Mapping[str, np.ndarray]) -> None:
-        """Restore learned arrays saved by :meth:`state_tensors`."""
-
-    def extra_state(self) -> dict[str, Any]:
-        """Small JSON-able learned state."""
-        return {}
-
-    def load_extra_state(self, state: Mapping[str, Any]) -> None:
-        """Restore what :meth:`extra_state` returned."""
-
     def save(self, folder: str | Path) -> Path:
         """Write ``folder/detector.json`` and ``folder/tensors.safetensors``."""
         meta = {

@@ -24,7 +24,13 @@ from typing import Any, ClassVar
 import numpy as np
 
 from taskmon.errors import ModelFileError, PluginError, TrialError
-from taskmon.saved_models import check_type_and_version, read_marked_json, read_marked_tensors, write_marked
+from taskmon.saved_models import (
+    LearnedState,
+    check_type_and_version,
+    read_marked_json,
+    read_marked_tensors,
+    write_marked,
+)
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial, action_segments
 
@@ -34,7 +40,7 @@ FORMAT_VERSION = 1
 CONFIG_FILE = "predictor.json"
 
 
-class ActionPredictor(ABC):
+class ActionPredictor(LearnedState, ABC):
     """Labels each frame of a trial with a robot action id and a confidence in [0, 1].
 
     Subclasses implement :meth:`fit` and :meth:`predict`; learned arrays go
@@ -64,18 +70,6 @@ class ActionPredictor(ABC):
         """(actions (M,) int action ids of the task, confidence (M,) float in [0, 1])."""
 
     # -- persistence --------------------------------------------------------------
-    def state_tensors(self) -> dict[str, np.ndarray]:
-        return {}
-
-    def load_state_tensors(self, tensors: Mapping[str, np.ndarray]) -> None:
-        """Restore arrays saved by :meth:`state_tensors`."""
-
-    def extra_state(self) -> dict[str, Any]:
-        return {}
-
-    def load_extra_state(self, state: Mapping[str, Any]) -> None:
-        """Restore what :meth:`extra_state` returned."""
-
     def save(self, folder: str | Path) -> Path:
         """Write ``folder/predictor.json`` and ``folder/tensors.safetensors``."""
         meta = {"format_version": FORMAT_VERSION, "type": self.name, "version": self.version,
