@@ -120,3 +120,55 @@ def test_motion_expectation_flags_missing_and_unexpected_motion(task, nominal, t
     assert fall.max() > threshold and not (calm_early > threshold).any()
     worst = max(scores_fall[12:25], key=lambda item: item[1].value)[1]
     assert "unexpected motion" in worst.evidence and "'reach'" in worst.evidence
+
+
+def _values_of(detector: Detector, trial, key: str = "value") -> np.ndarray:
+    out = []
+    for _, s in replay(detector, trial):
+        out.append(np.nan if s is None else (s.value if key == "value" else s.details[key]))
+    return np.array(out)
+
+
+def test_missing_motion_grows_while_the_action_runs_late(task, nominal) -> None:
+    """Past the nominal duration, an action without its motion falls ever further behind."""
+    late = synthetic_trial(task, 90, seed=7, events=SceneEvents(hand_at=None))
+    late.actions = (np.arange(90) >= 30).astype(int)  # hand_over lasts 60 frames, nominal 30
+    growing = MotionExpectationDetector(task)
+    growing.fit(nominal)
+    flat = MotionExpectationDetector(task, {"extrapolate_missing": False})
+    flat.fit(nominal)
+    grows = _values_of(growing, late, "frame_deviation")
+    stays = _values_of(flat, late, "frame_deviation")
+    # at the nominal end both agree; 30 frames later only the extrapolating one has grown
+    assert grows[60] == pytest.approx(stays[60], rel=1e-6)
+    assert grows[88] > 1.3 * grows[60]
+    assert stays[88] < 1.1 * stays[60]
+
+
+def test_motion_still_missing_at_an_action_end_is_carried_into_the_next(task) -> None:
+    spec = task.model_dump()
+    spec["actions"].append({"id": 2, "name": "step_back"})
+    three = type(task).model_validate(spec)
+
+    def trial(seed: int, hand_at: int | None):
+        t = synthetic_trial(three, 85, seed=seed, events=SceneEvents(hand_at=hand_at))
+        # reach, hand_over (the hand rises from frame 36 to 68), step_back (nothing new moves)
+        t.actions = np.digitize(np.arange(85), [30, 70])
+        return t
+
+    nominal = [trial(s, 36) for s in range(3)]
+    carrying = MotionExpectationDetector(three)
+    carrying.fit(nominal)
+    forgetting = MotionExpectationDetector(three, {"carry_missing": False})
+    forgetting.fit(nominal)
+    nobody = trial(7, None)
+    scores = list(replay(carrying, nobody))
+    with_carry = np.array([np.nan if s is None else s.value for _, s in scores])
+    without = _values_of(forgetting, nobody)
+    missing_at_end = with_carry[69]
+    assert missing_at_end > 2.0  # nobody came during hand_over
+    assert (with_carry[70:] >= missing_at_end - 1e-9).all()  # the step back stays flagged
+    # without the carry only the score window's tail remains once it has slid past hand_over
+    assert without[-3:].mean() < 0.5 * missing_at_end
+    assert "still unresolved from the previous action" in scores[75][1].evidence
+    assert "'hand_over'" in scores[75][1].evidence

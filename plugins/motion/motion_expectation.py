@@ -22,6 +22,18 @@ point: nobody came to take the object). ``Action.motions.scene`` refines it
 per region: ``none`` checks only for unexpected motion, ``some`` checks both
 and ``any`` skips the region; regions not listed are checked both ways.
 
+Two refinements make missing motion visible for as long as it lasts:
+
+- past the action's nominal duration the expected accumulated motion is
+  extrapolated at the action's nominal average rate (its total over its
+  duration), so an action that runs late without its motion falls further
+  behind with every frame instead of settling at the nominal total (the
+  person who never comes is more clearly absent after 3 s than after 1 s);
+- motion still missing when an action ends is not made good by the next
+  action: its deviation is carried as a floor through the following action
+  (``carry_missing``; the robot retracting with an object nobody took is
+  still in the failed handover).
+
 Raw score: the largest standardised deviation (z) over regions and checks,
 averaged over the last ``window`` frames (15, causal: a failure lasts, noise
 flickers); the evidence names the region, the action and the numbers of the
@@ -81,6 +93,10 @@ class MotionExpectationDetector(Detector):
             "peak_fraction": 0.01,  # "peak" = magnitude exceeded by this fraction of the region's pixels
             # raw score = mean deviation over the last `window` frames (causal): a failure lasts, noise flickers
             "window": 15,
+            # past the nominal duration the expected accumulated motion keeps growing at the nominal rate
+            "extrapolate_missing": True,
+            # motion still missing at an action's end floors the next action's score
+            "carry_missing": True,
         }
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
@@ -137,7 +153,10 @@ class MotionExpectationDetector(Detector):
 
     # -- per-frame statistics -------------------------------------------------------------
     def reset(self) -> None:
-        self._recent: deque[float] = deque(maxlen=max(int(self.config.get("window", 1)), 1))
+        window = max(int(self.config.get("window", 1)), 1)
+        self._recent: deque[float] = deque(maxlen=window)
+        self._recent_missing: deque[tuple[float, str]] = deque(maxlen=window)
+        self._carried: tuple[float, str] | None = None
         self._action_key: tuple[int | None, float] | None = None
         self._cumulative: dict[str, float] = {}
         self._smoothed: dict[str, float] = {}
@@ -146,9 +165,12 @@ class MotionExpectationDetector(Detector):
         """Per region: (magnitude, vx, vy, cumulative) this frame, after compensation and masking."""
         key = (context.action.id, context.action.start_time)
         if key != self._action_key:
+            if self._action_key is not None:
+                self._carried = self._missing_at_end()
             self._action_key = key
             self._cumulative = {}
             self._smoothed = {}
+            self._recent_missing.clear()
         frame: FlowFrame | None = context.features.get("flow")
         if frame is None or frame.flow is None:
             return None
@@ -188,6 +210,15 @@ class MotionExpectationDetector(Detector):
             self._cumulative[name] = self._cumulative.get(name, 0.0) + m
             out[name] = np.array([m, n_moving / area, peak, -float(v[0]), -float(v[1]), self._cumulative[name]])
         return out
+
+    def _missing_at_end(self) -> tuple[float, str] | None:
+        """The windowed missing-motion deviation of the action that just ended, if any was missing."""
+        if not self.config["carry_missing"] or not self._recent_missing:
+            return None
+        z = float(np.mean([z for z, _ in self._recent_missing]))
+        if z <= 0:
+            return None
+        return z, self._recent_missing[-1][1]
 
     def _progress_bin(self, action_id: int | None, elapsed: float) -> tuple[int, float] | None:
         duration = self.durations.get(int(action_id)) if action_id is not None else None
@@ -247,6 +278,7 @@ class MotionExpectationDetector(Detector):
         b, progress = located
         floor = float(self.config["floor_px"])
         best: tuple[float, str] | None = None
+        missing: list[tuple[float, str]] = []
         per_region: dict[str, float] = {}
         action = context.action.name or f"action {context.action.id}"
         for name, roi, mode in self._regions(context.action.id):
@@ -265,11 +297,16 @@ class MotionExpectationDetector(Detector):
                                         f"action; nominal {mean[MAG]:.2f} +- {std[MAG]:.2f} px/frame, "
                                         f"{mean[MOVING]:.0%} moving"))]
             if mode in ("some", "both"):
-                spread_c = std[CUM] + 0.15 * abs(mean[CUM]) + 1e-3
-                z_miss = float(self.config["missing_weight"]) * (mean[CUM] - value[CUM]) / spread_c
+                expected = mean[CUM]
+                if progress > 1.0 and self.config["extrapolate_missing"]:
+                    expected = learned.mean[-1, CUM] * progress  # running late: still owed at the nominal rate
+                spread_c = std[CUM] + 0.15 * abs(expected) + 1e-3
+                z_miss = float(self.config["missing_weight"]) * (expected - value[CUM]) / spread_c
                 candidates.append((z_miss, (f"missing motion in region '{name}' during '{action}': "
                                             f"{value[CUM]:.1f} px accumulated by {progress:.0%} of the action, "
-                                            f"nominal {mean[CUM]:.1f} +- {std[CUM]:.1f}")))
+                                            f"nominal {expected:.1f} +- {std[CUM]:.1f}")))
+                missing.append((z_miss * (float(self.config["whole_image_weight"]) if roi is None else 1.0),
+                                candidates[-1][1]))
             if roi is None:  # the whole image backs up the task's own regions, which name the place better
                 candidates = [(z * float(self.config["whole_image_weight"]), text) for z, text in candidates]
             for z, sentence in candidates:
@@ -279,9 +316,15 @@ class MotionExpectationDetector(Detector):
         if best is None:
             return None
         self._recent.append(best[0])
-        value = float(np.mean(self._recent))
-        return Score(value=value, evidence=best[1],
-                     details={"regions": per_region, "progress": progress, "frame_deviation": best[0]})
+        if missing:
+            self._recent_missing.append(max(missing))
+        value, evidence = float(np.mean(self._recent)), best[1]
+        details: dict[str, Any] = {"regions": per_region, "progress": progress, "frame_deviation": best[0]}
+        if self._carried is not None and self._carried[0] > value:
+            value = self._carried[0]
+            evidence = f"still unresolved from the previous action: {self._carried[1]}"
+            details["carried_missing"] = self._carried[0]
+        return Score(value=value, evidence=evidence, details=details)
 
     # -- persistence -----------------------------------------------------------------------
     def extra_state(self) -> dict[str, Any]:
