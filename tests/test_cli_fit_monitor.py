@@ -76,7 +76,29 @@ def test_fit_names_unknown_detectors(dataset, capsys):
     code = main(["fit", "--task", str(task_file), "--trials", str(data), "--out", str(root / "m"),
                  "--detectors", "nope", "--quiet"])
     assert code == 1
-    assert "'nope' is not a detector of task 'toy_carry' (configured: weight)" in capsys.readouterr().err
+    assert ("'nope' is neither a detector of task 'toy_carry' (configured: weight) nor an installed detector "
+            "plugin (installed: toy_weight)") in capsys.readouterr().err
+
+
+def test_fit_adds_an_installed_detector_the_task_does_not_configure(dataset, capsys):
+    root, task_file, data = dataset
+    spec = yaml.safe_load(task_file.read_text())
+    spec.pop("detectors")
+    bare = root / "bare.yaml"
+    bare.write_text(yaml.safe_dump(spec))
+    models = root / "m"
+    assert main(["fit", "--task", str(bare), "--trials", str(data), "--out", str(models), "--detectors", "toy_weight",
+                 "--target-fpr", "0", "--quiet"]) == 0
+    assert "does not configure 'toy_weight'; fitting it with the plugin's default settings" in capsys.readouterr().err
+    meta = json.loads((models / "models.json").read_text())
+    assert [d["name"] for d in meta["detectors"]] == ["toy_weight"]
+    out = root / "r"
+    assert main(["monitor", "--task", str(bare), "--trial", str(data), "--split", "test", "--models", str(models),
+                 "--out", str(out), "--no-html"]) == 0
+    drop = Report.model_validate(json.loads((out / "test_drop" / "report.json").read_text()))
+    ok = Report.model_validate(json.loads((out / "test_ok" / "report.json").read_text()))
+    # found in the right action; the failure mode's signature names the instance 'weight', not this one
+    assert ok.verdict == "nominal" and drop.verdict == "unknown_failure" and drop.failed_action == "carry"
 
 
 @pytest.mark.slow

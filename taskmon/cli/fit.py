@@ -22,12 +22,13 @@ from typing import Any
 
 import numpy as np
 
+from taskmon.detectors import discovery
 from taskmon.detectors.contract import Detector
 from taskmon.detectors.discovery import build_detectors
 from taskmon.errors import PluginError, TaskmonError, TrialError
 from taskmon.monitor.models_dir import prepare_models_dir, write_models
 from taskmon.task import load_task
-from taskmon.task.model import TaskModel
+from taskmon.task.model import DetectorSpec, TaskModel
 from taskmon.trial.layouts import load_trials, read_split
 from taskmon.trial.trial import Trial
 
@@ -43,7 +44,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--target-fpr", type=float, default=0.01,
                    help="false-positive rate on nominal frames the thresholds aim at (default 0.01)")
     p.add_argument("--detectors", default=None, metavar="A,B",
-                   help="only these detector instances (comma-separated names from the task YAML)")
+                   help="only these detectors (comma-separated instance names from the task YAML, or installed "
+                        "detector plugins the YAML does not list, fitted with their default settings)")
     p.add_argument("--action-predictor", default=None, metavar="TYPE",
                    help="also train an action predictor (entry point in taskmon.action_predictors) for trials "
                         "recorded without an action timeline")
@@ -150,19 +152,40 @@ def fit_detectors(task: TaskModel, detectors: Sequence[Detector], data: FitData,
     return stats
 
 
+def with_installed_detectors(task: TaskModel, names: Sequence[str]) -> TaskModel:
+    """The task, with each of ``names`` that it does not configure added as an installed plugin's defaults.
+
+    ``--detectors motion_expectation`` on a task whose YAML does not list it
+    should fit it rather than make the user copy the YAML first; a name that
+    is neither configured nor installed is an error naming both lists.
+    """
+    configured = [s.instance_name for s in task.detectors]
+    added = [n for n in names if n not in configured]
+    if not added:
+        return task
+    installed = {d.name for d in discovery.installed_detectors() if d.detector_class is not None}
+    unknown = [n for n in added if n not in installed]
+    if unknown:
+        raise PluginError(f"--detectors: {unknown[0]!r} is neither a detector of task {task.task!r} "
+                          f"(configured: {', '.join(configured) or 'none'}) nor an installed detector plugin "
+                          f"(installed: {', '.join(sorted(installed)) or 'none'})")
+    for name in added:
+        print(f"note: task {task.task!r} does not configure {name!r}; fitting it with the plugin's default "
+              f"settings", file=sys.stderr)
+    specs = [*task.detectors, *(DetectorSpec(type=n) for n in added)]
+    return task.model_copy(update={"detectors": specs})
+
+
 def run(args: argparse.Namespace) -> int:
     task = load_task(args.task)
     if not 0.0 <= args.target_fpr < 1.0:
         raise TaskmonError(f"--target-fpr must be in [0, 1), got {args.target_fpr}")
     only = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else None
+    if only:
+        task = with_installed_detectors(task, only)
     configured = [s.instance_name for s in task.detectors]
     if not configured:
         raise PluginError(f"task {task.task!r} configures no detectors (add a 'detectors:' list to its YAML)")
-    if only:
-        unknown = [n for n in only if n not in configured]
-        if unknown:
-            raise PluginError(f"--detectors: {unknown[0]!r} is not a detector of task {task.task!r} "
-                              f"(configured: {', '.join(configured)})")
     out = prepare_models_dir(args.out)
     detectors = build_detectors(task, only=only)
     data = select_trials(args.trials)
