@@ -66,3 +66,24 @@ def test_eval_refuses_models_of_another_task(dataset, tmp_path, capsys) -> None:
     assert code != 0
     assert "synthetic_motion" in capsys.readouterr().err  # the message names the models' task
     assert not (tmp_path / "x" / "metrics.json").exists()
+
+
+def test_per_failure_mode_aucs_pit_each_modes_frames_against_all_normal_frames() -> None:
+    from taskmon.cli.eval import Collected, compute_metrics
+
+    data = Collected(["d"])
+    t = np.arange(4) / 10.0
+
+    def add(name: str, labels: list[bool], scores: list[float], mode: str | None) -> None:
+        lab = np.array(labels)
+        s = {"d": np.array(scores), "fused": np.array(scores)}
+        data.add(name, t, lab, mode is not None, False, s, s, failure_mode=mode)
+
+    add("ok", [False] * 4, [0.1, 0.2, 0.3, 0.4], None)
+    add("fall", [False, False, True, True], [0.1, 0.2, 0.9, 0.8], "fall")  # seen: above every normal frame
+    add("absent", [False, False, True, True], [0.5, 0.5, 0.15, 0.25], "absent")  # missed: below most
+    per = compute_metrics(data)["d"]["per_failure_mode"]
+    assert per["fall"]["frame_auc_roc"] == pytest.approx(1.0)
+    assert per["fall"]["trials"] == 1 and per["fall"]["anomalous_frames"] == 2
+    # 'absent' frames 0.15 and 0.25 against the 8 normal frames 0.1 0.2 0.3 0.4 0.1 0.2 0.5 0.5
+    assert per["absent"]["frame_auc_roc"] == pytest.approx((2 + 4) / 16)

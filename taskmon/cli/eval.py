@@ -69,10 +69,12 @@ class Collected:
     verdict_failed: list[bool] = field(default_factory=list)
     normalised: dict[str, list[np.ndarray]] = field(default_factory=dict)
     raw: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    failure_modes: list[str | None] = field(default_factory=list)  # the labelled outcome name of failed trials
 
     def add(self, name: str, times: np.ndarray, labels: np.ndarray, failed: bool, verdict_failed: bool,
-            normalised: dict[str, np.ndarray], raw: dict[str, np.ndarray]) -> None:
+            normalised: dict[str, np.ndarray], raw: dict[str, np.ndarray], failure_mode: str | None = None) -> None:
         self.trials.append(name)
+        self.failure_modes.append(failure_mode if failed else None)
         self.times.append(times)
         self.labels.append(labels)
         self.failed.append(failed)
@@ -120,7 +122,9 @@ def collect(task: Any, models: Any, paths: Sequence[Path], quiet: bool = False) 
         failed = bool(labels.any()) if is_nominal is None else not is_nominal
         if failed and not labels.any():
             labels = np.ones(n, dtype=bool)  # a failed trial without frame ranges: every frame counts
-        out.add(trial.name, trial.frame_times.copy(), labels, failed, report.verdict != "nominal", norm, raw)
+        mode = trial.labels.outcome_name or (f"outcome {trial.labels.outcome}" if trial.labels.outcome else None)
+        out.add(trial.name, trial.frame_times.copy(), labels, failed, report.verdict != "nominal", norm, raw,
+                failure_mode=mode or "unnamed failure")
         trials.append(trial)
     return out, trials
 
@@ -141,8 +145,33 @@ def compute_metrics(data: Collected) -> dict[str, dict[str, Any]]:
         entry.update(delay_summary([detection_delay(t, lab, a) for t, lab, a in zip(data.times, data.labels,
                                                                                     alarms)]))
         entry["frames_scored"] = int(np.isfinite(norm).sum())
+        entry["per_failure_mode"] = per_failure_mode(data, labels, norm)
         result[key] = entry
     return result
+
+
+def per_failure_mode(data: Collected, labels: np.ndarray, scores: np.ndarray) -> dict[str, dict[str, Any]]:
+    """Frame AUCs of each failure mode: its trials' anomalous frames against every normal frame.
+
+    One number per mode shows which failures a detector sees and which it
+    misses (a failure by missing motion scores differently from a fall);
+    normal frames of all trials, failed ones included, are the negatives, as
+    in the pooled metric.
+    """
+    mode_of_frame = np.concatenate([np.full(len(lab), m or "", dtype=object)
+                                    for lab, m in zip(data.labels, data.failure_modes)]) if data.labels else \
+        np.zeros(0, dtype=object)
+    out: dict[str, dict[str, Any]] = {}
+    for mode in sorted({m for m in data.failure_modes if m}):
+        chosen = ~labels | (mode_of_frame == mode)
+        positives = labels & chosen
+        if not positives.any():
+            continue
+        entry: dict[str, Any] = frame_metrics(labels[chosen], scores[chosen])
+        entry["trials"] = sum(m == mode for m in data.failure_modes)
+        entry["anomalous_frames"] = int(positives.sum())
+        out[mode] = entry
+    return out
 
 
 def _svg_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str, xlabel: str, ylabel: str,
@@ -212,6 +241,21 @@ def print_table(metrics: dict[str, dict[str, Any]]) -> None:
         print(name.ljust(width) + " ".join(_fmt(entry.get(c[0], float("nan"))).rjust(7) for c in cols))
 
 
+def print_failure_modes(metrics: dict[str, dict[str, Any]]) -> None:
+    """Frame AUC-ROC per failure mode and detector (modes as columns)."""
+    modes = sorted({m for entry in metrics.values() for m in entry.get("per_failure_mode", {})})
+    if not modes:
+        return
+    width = max(len(k) for k in metrics) + 2
+    cols = [max(len(m), 7) for m in modes]
+    print("frame AUC-ROC per failure mode")
+    print("detector".ljust(width) + " ".join(m.rjust(c) for m, c in zip(modes, cols)))
+    for name, entry in metrics.items():
+        per = entry.get("per_failure_mode", {})
+        print(name.ljust(width) + " ".join(_fmt(per.get(m, {}).get("frame_auc_roc", float("nan"))).rjust(c)
+                                           for m, c in zip(modes, cols)))
+
+
 def _json_safe(value: Any) -> Any:
     if isinstance(value, dict):
         return {str(k): _json_safe(v) for k, v in value.items()}
@@ -266,5 +310,6 @@ def run(args: argparse.Namespace) -> int:
         arrays[f"raw/{key}"] = np.concatenate(data.raw[key])
     np.savez_compressed(out / "scores.npz", **arrays)
     print_table(metrics)
+    print_failure_modes(metrics)
     print(f"wrote {out / 'metrics.json'} ({len(data.trials)} trials, split {split or 'all'})")
     return 0
