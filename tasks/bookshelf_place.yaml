@@ -128,15 +128,18 @@ failure_modes:
     actions: [approach, place]
     description: Something bumped into the robot; the arm and the head deviated from the commanded motion.
     recovery: Check the surroundings for people or obstacles, then resume from the approach.
-    signatures: [body_residual, camera_residual]
+    signatures: [body_residual, camera_residual, motion_expectation]
   - name: camera_occluded
     class_id: 5
     actions: [approach, place, release, retract]
     description: Something covered the head camera, so the robot could not see the shelf.
     recovery: Pause until the view is clear, then check that the book is in place.
-    signatures: [camera_residual, flow_prediction]
+    signatures: [camera_residual, flow_prediction, motion_expectation]
 detectors:
   - type: expectations
-  # motion detectors (camera_residual, body_residual, flow_prediction, motion_expectation) are
-  # selectable here; see docs/motion.md (not on by default: their trial-level false-alarm rate is high)
+  # what should move where in each action (the rois and motions above), learned from nominal video;
+  # wants 12 or more nominal training trials (docs/motion.md)
+  - type: motion_expectation
+  # the thesis' motion residuals (camera_residual, body_residual, flow_prediction) are selectable
+  # here too; not on by default: their trial-level false-alarm rate is high (docs/motion.md)
 fusion: {strategy: max}

@@ -136,6 +136,9 @@ human_actions:
   - {id: 6, name: dropped}
 detectors:
   - type: expectations
-  # motion detectors (camera_residual, body_residual, flow_prediction, motion_expectation) are
-  # selectable here; see docs/motion.md (not on by default: their trial-level false-alarm rate is high)
+  # what should move where in each action (the rois and motions above), learned from nominal video;
+  # wants 12 or more nominal training trials (docs/motion.md)
+  - type: motion_expectation
+  # the thesis' motion residuals (camera_residual, body_residual, flow_prediction) are selectable
+  # here too; not on by default: their trial-level false-alarm rate is high (docs/motion.md)
 fusion: {strategy: max}

@@ -119,7 +119,7 @@ failure_modes:
     actions: [interact, retract]
     description: The object fell from the person's hand right after the robot released it.
     recovery: Pick the object up from the floor and hand it over again; release only after a firm pull.
-    signatures: [flow_prediction, video_classifier]
+    signatures: [flow_prediction, video_classifier, motion_expectation]
 human_actions:
   - {id: 0, name: idle}
   - {id: 1, name: approach}
@@ -130,6 +130,9 @@ human_actions:
   - {id: 6, name: dropped}
 detectors:
   - type: expectations
-  # motion detectors (camera_residual, body_residual, flow_prediction, motion_expectation) are
-  # selectable here; see docs/motion.md (not on by default: their trial-level false-alarm rate is high)
+  # what should move where in each action (the rois and motions above), learned from nominal video;
+  # wants 12 or more nominal training trials (docs/motion.md)
+  - type: motion_expectation
+  # the thesis' motion residuals (camera_residual, body_residual, flow_prediction) are selectable
+  # here too; not on by default: their trial-level false-alarm rate is high (docs/motion.md)
 fusion: {strategy: max}

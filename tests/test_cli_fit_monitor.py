@@ -110,6 +110,9 @@ def test_demo_runs_end_to_end_and_finds_what_the_expectations_can_see(tmp_path, 
     assert code == 0
     printed = capsys.readouterr().out
     assert "verdict matches the simulator's ground truth" in printed
+    # 6 trials leave 2 nominal ones for training: the motion expectation would only show false alarms
+    assert "leaving out motion_expectation: it wants 12 nominal training trials, this demo has 2" in printed
+    assert "--trials 40 to include it" in printed
     reports = sorted((out / "reports").glob("*/report.json"))
     assert reports and (out / "reports" / "index.html").exists()
     for path in reports:

@@ -78,6 +78,8 @@ class MotionExpectationDetector(Detector):
     modalities: ClassVar[tuple[str, ...]] = ("video",)
     features: ClassVar[tuple[str, ...]] = ("flow", "registration", "body")
     per_action_thresholds: ClassVar[bool] = False
+    # per progress bin mean and spread of each region's motion: a handful of executions is too few
+    recommended_nominal_trials: ClassVar[int] = 12
 
     @classmethod
     def default_config(cls) -> dict[str, Any]:

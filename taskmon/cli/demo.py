@@ -12,8 +12,12 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
+from taskmon.detectors.contract import Detector
 from taskmon.detectors.discovery import build_detectors
 from taskmon.errors import PluginError, TaskmonError
 from taskmon.monitor.models_dir import load_models, prepare_models_dir, write_models
@@ -38,13 +42,30 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
-def observable_modes(task: TaskModel) -> set[str]:
-    """Failure modes whose signatures name a configured detector or one of the task's expectations."""
-    names = {s.instance_name for s in task.detectors}
-    if any(s.type == "expectations" for s in task.detectors):
+def observable_modes(task: TaskModel, fitted: Sequence[str] | None = None) -> set[str]:
+    """Failure modes whose signatures name a fitted (default: configured) detector or a task expectation."""
+    specs = [s for s in task.detectors if fitted is None or s.instance_name in fitted]
+    names = {s.instance_name for s in specs}
+    if any(s.type == "expectations" for s in specs):
         names |= {e.name for a in task.actions for e in a.expectations}
         names |= {"duration_too_long", "duration_too_short", "action_order"}
     return {m.name for m in task.failure_modes if names.intersection(m.signatures)}
+
+
+def enough_data(detectors: Sequence[Detector], nominal_trials: int) -> tuple[list[Detector], list[Detector]]:
+    """(detectors to fit, detectors left out) for a demo with this many nominal training trials.
+
+    The demo is sized to take a minute; a detector whose statistics need
+    more executions than that would only show false alarms, so it is left
+    out with a note rather than spoiling the demo's verdicts.
+    """
+    keep = [d for d in detectors if d.learns_from_failures or nominal_trials >= d.recommended_nominal_trials]
+    return keep, [d for d in detectors if d not in keep]
+
+
+def _trials_for(nominal_train: int) -> int:
+    """Trials to simulate so that the split (half failures, 60 % of the nominal ones for training) has enough."""
+    return int(np.ceil(nominal_train / 0.3))
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -84,9 +105,16 @@ def run(args: argparse.Namespace) -> int:
     outcomes = ", ".join(f"{k} {v}" for k, v in sorted(summary["outcomes"].items()))
     print(f"    {summary['frames']} frames; outcomes: {outcomes}; split: {summary['split']}")
 
-    _step(f"fitting {', '.join(s.instance_name for s in task.detectors)}")
     fit_data = select_trials(data)
-    detectors = build_detectors(task)
+    detectors, left_out = enough_data(build_detectors(task), len(fit_data.nominal_train))
+    for detector in left_out:
+        needed = _trials_for(detector.recommended_nominal_trials)
+        print(f"    leaving out {detector.instance_name}: it wants {detector.recommended_nominal_trials} nominal "
+              f"training trials, this demo has {len(fit_data.nominal_train)} (pass --trials {needed} to include it)")
+    if not detectors:
+        raise PluginError(f"every detector of task {task.task!r} wants more nominal trials than "
+                          f"{len(fit_data.nominal_train)}; pass a larger --trials")
+    _step(f"fitting {', '.join(d.instance_name for d in detectors)}")
     stats = fit_detectors(task, detectors, fit_data, target_fpr=0.01, quiet=args.quiet)
     fit = {"trials_dir": str(data), "nominal_train_trials": len(fit_data.nominal_train),
            "labelled_train_trials": len(fit_data.labelled_train), "calibration_trials": len(fit_data.calibration),
@@ -101,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     print_table(done, reports)
     known = [m for m in done if m.report.ground_truth is not None and m.report.ground_truth.outcome is not None]
     agree = [m for m in known if m.report.verdict == (m.report.ground_truth.outcome_name or "")]
-    seen = observable_modes(task) | {"nominal"}
+    seen = observable_modes(task, [d.instance_name for d in detectors]) | {"nominal"}
     visible = [m for m in known if (m.report.ground_truth.outcome_name or "") in seen]
     print(f"verdict matches the simulator's ground truth in {len(agree)}/{len(known)} test trials; "
           f"{sum(m in agree for m in visible)}/{len(visible)} of those whose failure the configured detectors "

@@ -128,6 +128,10 @@ def fit_detectors(task: TaskModel, detectors: Sequence[Detector], data: FitData,
     stats: dict[str, Any] = {}
     for detector in detectors:
         trials = data.labelled_train if detector.learns_from_failures else data.nominal_train
+        if not detector.learns_from_failures and len(trials) < detector.recommended_nominal_trials:
+            print(f"warning: {detector.instance_name} learns from {len(trials)} nominal trials; "
+                  f"{detector.recommended_nominal_trials} or more are recommended, fewer make it flag ordinary "
+                  f"variation", file=sys.stderr)
         progress = _Progress(f"fit {detector.instance_name}", quiet)
         try:
             start = time.perf_counter()

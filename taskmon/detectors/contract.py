@@ -178,6 +178,10 @@ class Detector(LearnedState, ABC):
     kinematic: ClassVar[bool] = False
     #: Thresholds are calibrated per action (otherwise one for the whole task).
     per_action_thresholds: ClassVar[bool] = True
+    #: Nominal training trials below which its learned statistics are unreliable (per-frame
+    #: spreads from a handful of executions flag ordinary variation): ``taskmon fit`` warns,
+    #: ``taskmon demo`` leaves the detector out. 0: no such floor.
+    recommended_nominal_trials: ClassVar[int] = 0
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:
