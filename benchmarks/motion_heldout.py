@@ -9,8 +9,9 @@ For each task and seed this runs the user's commands, nothing else:
 and collects from each ``metrics.json`` the pooled frame AUC-ROC / AUC-PR,
 the trial-level precision / recall / F1 / FPR at the calibrated threshold,
 the frame AUC-ROC of each failure mode, and the fit time written in
-``models.json``. The result is ``heldout.json`` and ``heldout.md`` (one row
-per task and seed, and the median over seeds) under ``--out``.
+``models.json``. The result is ``heldout_<detectors>.json`` and ``.md`` (one
+row per task and seed, and the median over seeds) under ``--out``; the
+simulated data is shared between detector selections.
 
 Seeds 11 and 12 were used while the detector was designed; report numbers
 from other seeds (the defaults, 21 and 22) as the held-out ones.
@@ -41,8 +42,9 @@ def taskmon(*args: str) -> None:
 
 
 def one_run(task: str, seed: int, trials: int, size: str, detectors: str, root: Path, reuse: bool) -> dict:
-    data, models, evaluation = root / f"{task}_s{seed}" / "data", root / f"{task}_s{seed}" / "models", \
-        root / f"{task}_s{seed}" / "eval"
+    slug = detectors.replace(",", "+")
+    data = root / f"{task}_s{seed}" / "data"  # the same data serves every detector selection
+    models, evaluation = root / f"{task}_s{seed}" / f"models_{slug}", root / f"{task}_s{seed}" / f"eval_{slug}"
     started = time.perf_counter()
     if not (reuse and (data / "split.json").exists()):
         taskmon("simulate", "--task", task, "--trials", str(trials), "--seed", str(seed), "--size", size,
@@ -105,6 +107,7 @@ def main() -> None:
     ap.add_argument("--reuse", action="store_true", help="keep data and models already under --out")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    slug = args.detectors.replace(",", "+")
     rows = []
     for task in args.tasks:
         for seed in args.seeds:
@@ -113,9 +116,9 @@ def main() -> None:
             d = row["detectors"]["fused"]
             print(f"{task} seed {seed}: fused frame AUC-ROC {_f(d['frame_auc_roc'])}, "
                   f"per mode {d['per_failure_mode']}, fit {row['fit_s']} s", flush=True)
-            (args.out / "heldout.json").write_text(json.dumps(rows, indent=1))  # a cut-short run keeps its rows
-    text = "".join(markdown(rows, name) + "\n" for name in args.detectors.split(","))
-    (args.out / "heldout.md").write_text(text)
+            (args.out / f"heldout_{slug}.json").write_text(json.dumps(rows, indent=1))  # a cut-short run keeps rows
+    text = "".join(markdown(rows, name) + "\n" for name in [*args.detectors.split(","), "fused"])
+    (args.out / f"heldout_{slug}.md").write_text(text)
     print(text)
 
 
