@@ -194,7 +194,9 @@ def run_method(task_arg: str, data: Path, eval_data: Path, eval_name: str, detec
         result["detectors"][name] = {"frame_auc_roc": scores.get("frame_auc_roc"),
                                      "frame_auc_pr": scores.get("frame_auc_pr"),
                                      "f1": scores.get("f1"), "fpr": scores.get("fpr"),
-                                     "fit_s": stats.get("fit_s"), "calibrate_s": stats.get("calibrate_s")}
+                                     "fit_s": stats.get("fit_s"), "calibrate_s": stats.get("calibrate_s"),
+                                     "per_failure_mode": {mode: values.get("frame_auc_roc") for mode, values
+                                                          in (scores.get("per_failure_mode") or {}).items()}}
     return result
 
 
@@ -221,6 +223,18 @@ def markdown(report: dict[str, Any]) -> str:
             d = runs[m]["detectors"][name]
             row.append("" if d["fit_s"] is None else fmt((d["fit_s"] or 0) + (d["calibrate_s"] or 0), 1))
         lines.append("| " + " | ".join(row) + " |")
+    modes = sorted({mode for m in methods for d in runs[m]["detectors"].values()
+                    for mode in d.get("per_failure_mode", {})})
+    if modes:  # frame AUC-ROC of each failure mode against the nominal frames (when eval reports it)
+        lines += ["", "| detector | flow | " + " | ".join(modes) + " |", "|" + "---|" * (len(modes) + 2)]
+        for name in [*report["detectors"], "fused"]:
+            per = {m: runs[m]["detectors"][name].get("per_failure_mode", {}) for m in methods}
+            for m in methods:
+                lines.append(f"| {name} | {m} | " + " | ".join(fmt(per[m].get(mode)) for mode in modes) + " |")
+            for m in others:
+                diffs = [None if per[m].get(mode) is None or per[base].get(mode) is None
+                         else per[m][mode] - per[base][mode] for mode in modes]
+                lines.append(f"| {name} | {m} - {base} | " + " | ".join(fmt(d) for d in diffs) + " |")
     timing = report["timing"]
     lines += ["", "| flow method | working size | median ms/frame (wall) | median CPU ms | ratio to "
               f"{base} (wall) | taskmon fit wall s | taskmon eval wall s |", "|---|---|---|---|---|---|---|"]
