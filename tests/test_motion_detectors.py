@@ -172,3 +172,17 @@ def test_motion_still_missing_at_an_action_end_is_carried_into_the_next(task) ->
     assert without[-3:].mean() < 0.5 * missing_at_end
     assert "still unresolved from the previous action" in scores[75][1].evidence
     assert "'hand_over'" in scores[75][1].evidence
+
+
+def test_calibration_adds_out_of_fold_scores_of_the_training_trials(task) -> None:
+    """Scores of trials the statistics never saw run higher than in-sample ones; the fit itself is kept."""
+    trials = [synthetic_trial(task, 40, seed=s, events=SceneEvents(hand_at=26)) for s in range(10)]
+    in_sample = MotionExpectationDetector(task, {"calibration_folds": 0})
+    in_sample.fit(trials)
+    in_sample.calibrate(trials, target_fpr=0.0)
+    folded = MotionExpectationDetector(task)
+    folded.fit(trials)
+    before = _values(folded, trials[0])
+    folded.calibrate([], target_fpr=0.0)  # no validation trials: the folds alone set the threshold
+    assert folded.calibration.default.threshold > in_sample.calibration.default.threshold
+    np.testing.assert_array_equal(_values(folded, trials[0]), before)  # the final statistics are restored

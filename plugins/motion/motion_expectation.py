@@ -49,7 +49,15 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from taskmon.detectors.contract import Detector, FrameContext, ProgressCallback, Score
+from taskmon.detectors.contract import (
+    Calibration,
+    Detector,
+    FrameContext,
+    ProgressCallback,
+    Score,
+    Threshold,
+    replay,
+)
 from taskmon.features.cache import FeatureCache
 from taskmon.monitor.observation import observations_from_trial
 from taskmon.task.model import BoxROI, ObjectROI, TaskModel
@@ -61,6 +69,8 @@ from .features import BodyFrame, FlowFrame, camera_flow
 WHOLE_IMAGE = "image"
 STAT_NAMES = ("magnitude", "moving", "peak", "vx", "vy", "cumulative")
 MAG, MOVING, PEAK, VX, VY, CUM = range(6)
+# one frame as fit records it: action id, action start time, elapsed s, action name, region statistics
+_Record = tuple[int | None, float, float, str | None, dict[str, np.ndarray] | None]
 
 
 @dataclass
@@ -99,6 +109,8 @@ class MotionExpectationDetector(Detector):
             "extrapolate_missing": True,
             # motion still missing at an action's end floors the next action's score
             "carry_missing": True,
+            # calibration also scores each fold of the training trials with statistics learned without it
+            "calibration_folds": 5,
         }
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
@@ -106,6 +118,7 @@ class MotionExpectationDetector(Detector):
         super().__init__(task, config, instance_name)
         self.stats: dict[tuple[int, str], RegionStats] = {}
         self.durations: dict[int, float] = {}
+        self._training: list[tuple[Trial, list[_Record]]] = []  # fit's frame statistics, for calibration
         self.reset()
 
     # -- regions ----------------------------------------------------------------------
@@ -163,16 +176,20 @@ class MotionExpectationDetector(Detector):
         self._cumulative: dict[str, float] = {}
         self._smoothed: dict[str, float] = {}
 
+    def _enter(self, key: tuple[int | None, float]) -> None:
+        """Start of a new action execution: carry what is still missing, restart the accumulations."""
+        if key == self._action_key:
+            return
+        if self._action_key is not None:
+            self._carried = self._missing_at_end()
+        self._action_key = key
+        self._cumulative = {}
+        self._smoothed = {}
+        self._recent_missing.clear()
+
     def _frame_stats(self, context: FrameContext) -> dict[str, np.ndarray] | None:
         """Per region: (magnitude, vx, vy, cumulative) this frame, after compensation and masking."""
-        key = (context.action.id, context.action.start_time)
-        if key != self._action_key:
-            if self._action_key is not None:
-                self._carried = self._missing_at_end()
-            self._action_key = key
-            self._cumulative = {}
-            self._smoothed = {}
-            self._recent_missing.clear()
+        self._enter((context.action.id, context.action.start_time))
         frame: FlowFrame | None = context.features.get("flow")
         if frame is None or frame.flow is None:
             return None
@@ -222,38 +239,40 @@ class MotionExpectationDetector(Detector):
             return None
         return z, self._recent_missing[-1][1]
 
-    def _progress_bin(self, action_id: int | None, elapsed: float) -> tuple[int, float] | None:
-        duration = self.durations.get(int(action_id)) if action_id is not None else None
-        if not duration:
-            return None
-        progress = elapsed / duration
-        bins = int(self.config["bins"])
-        return min(bins - 1, max(0, int(progress * bins))), progress
-
     # -- learning --------------------------------------------------------------------------
     def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:
-        durations: dict[int, list[float]] = {}
-        for trial in trials:
-            for action_id, start, end in trial.action_segments():
-                durations.setdefault(action_id, []).append(
-                    float(trial.frame_times[end] - trial.frame_times[start]) + 1.0 / max(trial.fps, 1e-6))
-        self.durations = {a: float(np.median(v)) for a, v in durations.items()}
-        bins = int(self.config["bins"])
-        samples: dict[tuple[int, str], list[list[np.ndarray]]] = {}
         cache = FeatureCache(self.task, self.features)
+        self._training = []
         for i, trial in enumerate(trials):
-            for context in _contexts(self, trial, cache):
-                stats = self._frame_stats(context)
-                located = self._progress_bin(context.action.id, context.action.elapsed)
-                if stats is None or located is None:
-                    continue
-                b, _ = located
-                for region, values in stats.items():
-                    per_bin = samples.setdefault((int(context.action.id), region), [[] for _ in range(bins)])
-                    per_bin[b].append(values)
+            self._training.append((trial, [(context.action.id, context.action.start_time, context.action.elapsed,
+                                            context.action.name, self._frame_stats(context))
+                                           for context in _contexts(self, trial, cache)]))
             if progress:
                 progress(i + 1, len(trials))
-        self.stats = {}
+        self.durations, self.stats = self._learn(self._training)
+        self.reset()
+        self.fitted = True
+
+    def _learn(self, training: Sequence[tuple[Trial, list[_Record]]]
+               ) -> tuple[dict[int, float], dict[tuple[int, str], RegionStats]]:
+        """Nominal action durations and per-bin region statistics from recorded frame statistics."""
+        lengths: dict[int, list[float]] = {}
+        for trial, _ in training:
+            for action_id, start, end in trial.action_segments():
+                lengths.setdefault(action_id, []).append(
+                    float(trial.frame_times[end] - trial.frame_times[start]) + 1.0 / max(trial.fps, 1e-6))
+        durations = {a: float(np.median(v)) for a, v in lengths.items()}
+        bins = int(self.config["bins"])
+        samples: dict[tuple[int, str], list[list[np.ndarray]]] = {}
+        for _, records in training:
+            for action_id, _, elapsed, _, stats in records:
+                located = _progress_bin(durations, bins, action_id, elapsed)
+                if stats is None or located is None:
+                    continue
+                for region, values in stats.items():
+                    per_bin = samples.setdefault((int(action_id), region), [[] for _ in range(bins)])
+                    per_bin[located[0]].append(values)
+        learned: dict[tuple[int, str], RegionStats] = {}
         for key, per_bin in samples.items():
             mean = np.zeros((bins, len(STAT_NAMES)))
             std = np.zeros((bins, len(STAT_NAMES)))
@@ -265,16 +284,58 @@ class MotionExpectationDetector(Detector):
                     continue
                 arr = np.array(per_bin[src])
                 mean[b], std[b] = arr.mean(axis=0), arr.std(axis=0)
-            self.stats[key] = RegionStats(mean, std, count)
+            learned[key] = RegionStats(mean, std, count)
+        return durations, learned
+
+    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = 0.01) -> Calibration:
+        """Threshold from the calibration trials plus out-of-fold scores of the training trials.
+
+        A handful of validation trials gives a threshold that swings with
+        whichever trial happens to be in it (the 99th percentile of a few
+        hundred frames). Right after ``fit`` the training trials' frame
+        statistics are still at hand, so each of ``calibration_folds`` folds
+        is scored by statistics learned without it: nominal scores of
+        executions the statistics have not seen, several times as many.
+        Needs twice as many training trials as folds; fewer would make the
+        folds' statistics much noisier than the final ones.
+        """
+        values = [s.value for trial in nominal_trials for _, s in replay(self, trial) if isinstance(s, Score)]
+        training = self._training
+        folds = int(self.config["calibration_folds"])
+        if folds >= 2 and len(training) >= 2 * folds:  # each fold's statistics still from most of the trials
+            kept = (self.durations, self.stats)
+            try:
+                for k in range(folds):
+                    self.durations, self.stats = self._learn([t for i, t in enumerate(training) if i % folds != k])
+                    for i in range(k, len(training), folds):
+                        values += self._replay_records(training[i][1])
+            finally:
+                self.durations, self.stats = kept
+                self.reset()
+        self.calibration = Calibration(default=Threshold.from_nominal(np.array(values), target_fpr),
+                                       target_fpr=target_fpr)
+        return self.calibration
+
+    def _replay_records(self, records: Sequence[_Record]) -> list[float]:
         self.reset()
-        self.fitted = True
+        out: list[float] = []
+        for action_id, start_time, elapsed, name, stats in records:
+            self._enter((action_id, start_time))
+            score = self._score_stats(stats, action_id, name, elapsed)
+            if score is not None:
+                out.append(score.value)
+        return out
 
     # -- scoring ---------------------------------------------------------------------------
     def score_frame(self, context: FrameContext) -> Score | None:
         stats = self._frame_stats(context)
-        if stats is None or context.action.id is None:
+        return self._score_stats(stats, context.action.id, context.action.name, context.action.elapsed)
+
+    def _score_stats(self, stats: dict[str, np.ndarray] | None, action_id: int | None, action_name: str | None,
+                     elapsed: float) -> Score | None:
+        if stats is None or action_id is None:
             return None
-        located = self._progress_bin(context.action.id, context.action.elapsed)
+        located = _progress_bin(self.durations, int(self.config["bins"]), action_id, elapsed)
         if located is None:
             return None
         b, progress = located
@@ -282,11 +343,11 @@ class MotionExpectationDetector(Detector):
         best: tuple[float, str] | None = None
         missing: list[tuple[float, str]] = []
         per_region: dict[str, float] = {}
-        action = context.action.name or f"action {context.action.id}"
-        for name, roi, mode in self._regions(context.action.id):
-            if name not in stats or (int(context.action.id), name) not in self.stats:
+        action = action_name or f"action {action_id}"
+        for name, roi, mode in self._regions(action_id):
+            if name not in stats or (int(action_id), name) not in self.stats:
                 continue
-            learned = self.stats[(int(context.action.id), name)]
+            learned = self.stats[(int(action_id), name)]
             value, mean, std = stats[name], learned.mean[b], learned.std[b]
             spread = std + floor + 0.1 * np.abs(mean)
             spread[MOVING] = std[MOVING] + 0.01 + 0.1 * mean[MOVING]
@@ -300,9 +361,10 @@ class MotionExpectationDetector(Detector):
                                         f"{mean[MOVING]:.0%} moving"))]
             if mode in ("some", "both"):
                 expected = mean[CUM]
+                # the spread stays the nominal one at the action's end: an overrun adds no executions to widen it
+                spread_c = std[CUM] + 0.15 * abs(expected) + 1e-3
                 if progress > 1.0 and self.config["extrapolate_missing"]:
                     expected = learned.mean[-1, CUM] * progress  # running late: still owed at the nominal rate
-                spread_c = std[CUM] + 0.15 * abs(expected) + 1e-3
                 z_miss = float(self.config["missing_weight"]) * (expected - value[CUM]) / spread_c
                 candidates.append((z_miss, (f"missing motion in region '{name}' during '{action}': "
                                             f"{value[CUM]:.1f} px accumulated by {progress:.0%} of the action, "
@@ -339,6 +401,16 @@ class MotionExpectationDetector(Detector):
         self.stats = {(int(s["action"]), str(s["region"])): RegionStats(np.array(s["mean"]), np.array(s["std"]),
                                                                         np.array(s["count"]))
                       for s in state.get("stats", [])}
+
+
+def _progress_bin(durations: Mapping[int, float], bins: int, action_id: int | None,
+                  elapsed: float) -> tuple[int, float] | None:
+    """(progress bin, progress) of a frame: elapsed time over the action's nominal median duration."""
+    duration = durations.get(int(action_id)) if action_id is not None else None
+    if not duration:
+        return None
+    progress = elapsed / duration
+    return min(bins - 1, max(0, int(progress * bins))), progress
 
 
 def _nearest_filled(per_bin: list[list[np.ndarray]], b: int) -> int | None:
