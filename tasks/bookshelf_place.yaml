@@ -51,7 +51,8 @@ actions:
     duration: {min: 0.6, max: 1.6}
     rois:
       - {name: book, objects: [book, end_effector], axis: xy, margin: 12}
-      - {name: neighbours, objects: [book], axis: x, margin: 40}
+      # the books beside the one being placed: around it, without the book and the gripper themselves
+      - {name: neighbours, objects: [book], axis: xy, margin: 20, exclude: [book, end_effector]}
     motions:
       camera: static
       scene:

@@ -186,3 +186,24 @@ def test_calibration_adds_out_of_fold_scores_of_the_training_trials(task) -> Non
     folded.calibrate([], target_fpr=0.0)  # no validation trials: the folds alone set the threshold
     assert folded.calibration.default.threshold > in_sample.calibration.default.threshold
     np.testing.assert_array_equal(_values(folded, trials[0]), before)  # the final statistics are restored
+
+
+def test_a_region_can_exclude_objects_inside_it(task) -> None:
+    """'The books beside the one being placed': the placed book's own box is cut out of the region."""
+    from types import SimpleNamespace
+
+    from taskmon.task.model import ObjectROI
+
+    roi = ObjectROI(name="neighbours", objects=["book"], axis="xy", margin=20, exclude=["book"], exclude_margin=2)
+    boxes = {"book": np.array([60.0, 40.0, 80.0, 90.0])}
+    context = SimpleNamespace(observation=SimpleNamespace(frame=np.zeros((120, 160, 3), np.uint8),
+                                                          object_boxes=boxes))
+    detector = MotionExpectationDetector(task)
+    box = detector._box(roi, context, (160, 120))
+    assert box == (40, 20, 100, 110)
+    inside = detector._excluded(roi, context, (160, 120), box)
+    assert inside.shape == (90, 60)
+    # the book (58..82 x 38..92 with the margin) is out, its surroundings stay in
+    assert not inside[38 - 20:92 - 20, 58 - 40:82 - 40].any()
+    assert inside[:18, :].all() and inside[:, :18].all() and inside[:, 42:].all()
+    assert detector._excluded(ObjectROI(name="n", objects=["book"]), context, (160, 120), box) is None

@@ -105,6 +105,9 @@ class MotionExpectationDetector(Detector):
             "peak_fraction": 0.01,  # "peak" = magnitude exceeded by this fraction of the region's pixels
             # raw score = mean deviation over the last `window` frames (causal): a failure lasts, noise flickers
             "window": 15,
+            # a frame's deviation enters the window capped: one huge frame must not hold the score up for
+            # a whole window after the event has ended
+            "max_frame_deviation": 10.0,
             # past the nominal duration the expected accumulated motion keeps growing at the nominal rate
             "extrapolate_missing": True,
             # motion still missing at an action's end floors the next action's score
@@ -136,6 +139,21 @@ class MotionExpectationDetector(Detector):
             if mode != "skip":
                 out.append((roi.name, roi, mode))
         return out
+
+    @staticmethod
+    def _excluded(roi: Any, context: FrameContext, size: tuple[int, int],
+                  box: tuple[int, int, int, int]) -> np.ndarray | None:
+        """Inside ``box``: False where an object the region excludes lies (None when it excludes nothing)."""
+        if not isinstance(roi, ObjectROI) or not roi.exclude:
+            return None
+        x0, y0, x1, y1 = box
+        inside = np.ones((y1 - y0, x1 - x0), dtype=bool)
+        for name in roi.exclude:
+            cut = MotionExpectationDetector._box(
+                ObjectROI(name=name, objects=[name], axis="xy", margin=roi.exclude_margin), context, size)
+            if cut is not None:
+                inside[max(cut[1] - y0, 0):max(cut[3] - y0, 0), max(cut[0] - x0, 0):max(cut[2] - x0, 0)] = False
+        return inside
 
     @staticmethod
     def _box(roi: Any, context: FrameContext, size: tuple[int, int]) -> tuple[int, int, int, int] | None:
@@ -210,10 +228,12 @@ class MotionExpectationDetector(Detector):
             if box is None:
                 continue
             x0, y0, x1, y1 = box
-            sel = moving[y0:y1, x0:x1]
-            if keep is not None:
-                sel = sel & keep[y0:y1, x0:x1]
-            area = (y1 - y0) * (x1 - x0) if keep is None else max(int(keep[y0:y1, x0:x1].sum()), 1)
+            region = None if keep is None else keep[y0:y1, x0:x1]
+            excluded = self._excluded(roi, context, size, box)
+            if excluded is not None:
+                region = excluded if region is None else region & excluded
+            sel = moving[y0:y1, x0:x1] if region is None else moving[y0:y1, x0:x1] & region
+            area = (y1 - y0) * (x1 - x0) if region is None else max(int(region.sum()), 1)
             n_moving = int(sel.sum())
             if n_moving:
                 mags = magnitude[y0:y1, x0:x1][sel]
@@ -379,9 +399,11 @@ class MotionExpectationDetector(Detector):
                     best = (float(z), sentence)
         if best is None:
             return None
-        self._recent.append(best[0])
+        cap = float(self.config["max_frame_deviation"])  # 10 sigma is certain; more would only stretch the tail
+        self._recent.append(min(best[0], cap))
         if missing:
-            self._recent_missing.append(max(missing))
+            z, sentence = max(missing)
+            self._recent_missing.append((min(z, cap), sentence))
         value, evidence = float(np.mean(self._recent)), best[1]
         details: dict[str, Any] = {"regions": per_region, "progress": progress, "frame_deviation": best[0]}
         if self._carried is not None and self._carried[0] > value:

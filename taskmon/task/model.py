@@ -90,6 +90,12 @@ class ObjectROI(Strict):
     objects: list[str] = Field(min_length=1)
     axis: Literal["x", "y", "xy"] = "x"
     margin: int = Field(default=0, ge=0, description="Pixels added on each side of the union.")
+    exclude: list[str] = Field(
+        default_factory=list,
+        description="Objects whose own boxes (grown by exclude_margin) are cut out of the region, e.g. the "
+                    "books beside the one being placed without the placed book. Region statistics "
+                    "(motion_expectation) honour it; video crops ignore it.")
+    exclude_margin: int = Field(default=4, ge=0, description="Pixels added on each side of an excluded box.")
 
 
 ROI = Annotated[BoxROI | ObjectROI, Field(union_mode="left_to_right")]
