@@ -134,7 +134,8 @@ def time_flow(data: Path, methods: list[str], width: int | None, n_pairs: int) -
                            "frame_size": list(frames[0].shape[:2][::-1]), "cv2_threads": cv2.getNumThreads(),
                            "methods": {}}
     for method in methods:
-        config = FlowConfig.from_mapping({"width": DEFAULT_WIDTH if width is None else width, "method": method})
+        working = DEFAULT_WIDTH if width is None else width
+        config = FlowConfig.from_mapping({"width": working, "method": method})
         engine = FlowEngine(config)
         grey = [prepare(f, config) for f in frames]
         engine(grey[1], grey[0])  # warm-up (allocations, thread pool)
@@ -145,7 +146,8 @@ def time_flow(data: Path, methods: list[str], width: int | None, n_pairs: int) -
             wall.append(1000 * (time.perf_counter() - w0))
             cpu.append(1000 * (time.process_time() - c0))
         out["methods"][method] = {"working_size": list(grey[0].shape[::-1]), "config": repr(config),
-                                  "median_ms": statistics.median(wall), "median_cpu_ms": statistics.median(cpu)}
+                                  "median_ms": statistics.median(wall),
+                                  "median_cpu_ms": statistics.median(cpu)}
         print(f"  {method}: {statistics.median(wall):.1f} ms/frame wall, {statistics.median(cpu):.1f} ms CPU "
               f"at {grey[0].shape[1]}x{grey[0].shape[0]}", flush=True)
     base = out["methods"][methods[0]]
@@ -160,7 +162,8 @@ def run_cli(args: list[str], log: Path) -> float:
     """One taskmon sub-command with this Python; seconds of wall clock. The log keeps its output."""
     start = time.perf_counter()
     with log.open("w") as handle:
-        done = subprocess.run([sys.executable, "-m", "taskmon", *args], stdout=handle, stderr=subprocess.STDOUT,
+        done = subprocess.run([sys.executable, "-m", "taskmon", *args], stdout=handle,
+                              stderr=subprocess.STDOUT,
                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
     if done.returncode != 0:
         tail = "".join(log.read_text().splitlines(keepends=True)[-20:])
@@ -173,16 +176,22 @@ def run_method(task_arg: str, data: Path, eval_data: Path, eval_name: str, detec
     folder = out / method
     task = task_copy(task_arg, detectors, method, width, folder / "task.yaml")
     models, evaluation = folder / "models", folder / eval_name
-    times: dict[str, float | None] = {"fit_wall_s": None, "eval_wall_s": None}
+    # wall clock of each CLI run, kept beside the fits so a --reuse run still reports it
+    times_file = folder / "cli_seconds.json"
+    kept = json.loads(times_file.read_text()) if times_file.exists() else {}
+    times: dict[str, float | None] = {"fit_wall_s": kept.get("fit"), "eval_wall_s": kept.get(eval_name)}
     if not (reuse and (models / "models.json").exists()):
         print(f"[{method}] taskmon fit ...", flush=True)
-        times["fit_wall_s"] = run_cli(["fit", "--task", str(task), "--trials", str(data), "--out", str(models),
-                                       "--quiet"], folder / "fit.log")
+        kept["fit"] = run_cli(["fit", "--task", str(task), "--trials", str(data), "--out", str(models),
+                               "--quiet"], folder / "fit.log")
+        times["fit_wall_s"] = kept["fit"]
     if not (reuse and (evaluation / "metrics.json").exists()):
         print(f"[{method}] taskmon eval ...", flush=True)
-        times["eval_wall_s"] = run_cli(["eval", "--task", str(task), "--trials", str(eval_data), "--models",
-                                        str(models), "--out", str(evaluation), "--quiet"],
-                                       folder / f"{eval_name}.log")
+        kept[eval_name] = run_cli(["eval", "--task", str(task), "--trials", str(eval_data), "--models",
+                                   str(models), "--out", str(evaluation), "--quiet"],
+                                  folder / f"{eval_name}.log")
+        times["eval_wall_s"] = kept[eval_name]
+    times_file.write_text(json.dumps(kept, indent=1))
     fitted = json.loads((models / "models.json").read_text())["fit"]
     metrics = json.loads((evaluation / "metrics.json").read_text())
     result: dict[str, Any] = {"task_copy": str(task), **times, "fit_total_s": fitted.get("total_s"),
@@ -230,7 +239,8 @@ def markdown(report: dict[str, Any]) -> str:
         for name in [*report["detectors"], "fused"]:
             per = {m: runs[m]["detectors"][name].get("per_failure_mode", {}) for m in methods}
             for m in methods:
-                lines.append(f"| {name} | {m} | " + " | ".join(fmt(per[m].get(mode)) for mode in modes) + " |")
+                cells = " | ".join(fmt(per[m].get(mode)) for mode in modes)
+                lines.append(f"| {name} | {m} | {cells} |")
             for m in others:
                 diffs = [None if per[m].get(mode) is None or per[base].get(mode) is None
                          else per[m][mode] - per[base][mode] for mode in modes]
@@ -254,11 +264,12 @@ def main() -> None:
     parser.add_argument("--methods", default="dis,tvl1", help="flow methods; the first is the baseline")
     parser.add_argument("--out", required=True, type=Path)
     parser.add_argument("--width", type=int, default=None,
-                        help="working width of every motion feature, for all methods (default: the features' 320)")
-    parser.add_argument("--subset", default=None, help="e.g. train=8,val=4,test=16: first N trials of each split")
+                        help="working width of every motion feature, the same for all methods (default 320)")
+    parser.add_argument("--subset", default=None,
+                        help="e.g. train=8,val=4,test=16: the first N trials of each split")
     parser.add_argument("--eval-trials", type=Path, default=None,
-                        help="evaluate on this dataset's test split instead (e.g. the full dataset after a --subset "
-                             "fit); results go to OUT/<method>/eval_on_<folder name>")
+                        help="evaluate on this dataset's test split instead (e.g. the full dataset after a "
+                             "--subset fit); results go to OUT/<method>/eval_on_<folder name>")
     parser.add_argument("--timing-frames", type=int, default=20, help="frame pairs the speed is measured on")
     parser.add_argument("--timing-only", action="store_true", help="stop after the speed measurement")
     parser.add_argument("--reuse", action="store_true", help="keep fits / evals already under --out")
@@ -280,7 +291,8 @@ def main() -> None:
     timing = time_flow(data, methods, args.width, args.timing_frames)
     report: dict[str, Any] = {"task": args.task, "trials": str(args.trials), "data": str(data),
                               "subset": args.subset, "split": json.loads((data / "split.json").read_text()),
-                              "eval_trials": str(eval_data), "width": args.width, "detectors": detectors, "methods": methods,
+                              "eval_trials": str(eval_data), "width": args.width, "detectors": detectors,
+                              "methods": methods,
                               "timing": timing, "runs": {}}
     stem = "flow_method_auc" if args.eval_trials is None else f"flow_method_auc_{eval_name}"
     json_path = args.out / f"{stem}.json"
@@ -288,8 +300,8 @@ def main() -> None:
     if args.timing_only:
         return
     for method in methods:
-        report["runs"][method] = run_method(args.task, data, eval_data, eval_name, detectors, method, args.width,
-                                            args.out, args.reuse)
+        report["runs"][method] = run_method(args.task, data, eval_data, eval_name, detectors, method,
+                                            args.width, args.out, args.reuse)
         json_path.write_text(json.dumps(report, indent=1))  # a cut-short run keeps its finished methods
     table = markdown(report)
     (args.out / f"{stem}.md").write_text(table)
