@@ -44,8 +44,9 @@ class FlowConfig:
             raise TaskmonError(f"features.flow.preset: unknown DIS preset {out.preset!r} "
                                f"({', '.join(DIS_PRESETS)})")
         if out.method == "tvl1" and not tvl1_available():
-            raise TaskmonError("features.flow.method: tvl1 needs cv2.optflow (pip install taskmon[tvl1], "
-                               "i.e. opencv-contrib-python-headless)")
+            raise TaskmonError("features.flow.method: tvl1 needs cv2.optflow, which only the contrib build of "
+                               "OpenCV has: pip uninstall -y opencv-python-headless && pip install "
+                               "opencv-contrib-python-headless (both provide the cv2 package)")
         return out
 
 
