@@ -111,31 +111,31 @@ failure_modes:
     actions: [release, retract]
     description: The book was left too close to the edge of the board, tipped over and fell off the shelf.
     recovery: Pick the book up and place it again, pushed deeper into the gap.
-    signatures: [flow_prediction, motion_expectation]
+    signatures: [flow_prediction, motion_expectation, unexpected_motion:book]
   - name: books_disturbed
     class_id: 2
     actions: [place]
     description: The gap was too narrow; pushing the book in knocked the neighbouring books over.
     recovery: Straighten the neighbouring books; widen the gap or choose another one before placing.
-    signatures: [lateral_contact, flow_prediction, motion_expectation]
+    signatures: [lateral_contact, flow_prediction, motion_expectation, unexpected_motion:neighbours]
   - name: book_dropped
     class_id: 3
     actions: [approach]
     description: The book slipped out of the gripper while the arm was moving towards the shelf.
     recovery: Stop, find the book on the floor and grasp it again with a firmer grip.
-    signatures: [holding_book_force, holding_book_gripper, placing_gripper]
+    signatures: [holding_book_force, holding_book_gripper, placing_gripper, unexpected_motion:book]
   - name: external_push
     class_id: 4
     actions: [approach, place]
     description: Something bumped into the robot; the arm and the head deviated from the commanded motion.
     recovery: Check the surroundings for people or obstacles, then resume from the approach.
-    signatures: [body_residual, camera_residual, motion_expectation]
+    signatures: [body_residual, camera_residual, motion_expectation, unexpected_motion:shelf]
   - name: camera_occluded
     class_id: 5
     actions: [approach, place, release, retract]
     description: Something covered the head camera, so the robot could not see the shelf.
     recovery: Pause until the view is clear, then check that the book is in place.
-    signatures: [camera_residual, flow_prediction, motion_expectation]
+    signatures: [camera_residual, flow_prediction, motion_expectation, unexpected_motion:image]
 detectors:
   - type: expectations
   # what should move where in each action (the rois and motions above), learned from nominal video;

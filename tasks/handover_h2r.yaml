@@ -112,14 +112,14 @@ failure_modes:
     actions: [approach, interact]
     description: The object fell before the robot could grasp it; the gripper closed on nothing.
     recovery: Pick the object up from the floor, or ask the person to pick it up and hand it over again.
-    signatures: [object_grasped, object_received, holding_received, flow_prediction, video_classifier]
+    signatures: [object_grasped, object_received, holding_received, flow_prediction, video_classifier, unexpected_motion:handover]
   - name: no_approach
     class_id: 1
     actions: [interact, retract]
     description: The person never came to hand the object over; the robot waited, timed out and closed its
       gripper on nothing.
     recovery: Call the person or move towards them, then open the gripper and wait again.
-    signatures: [duration_too_long, object_grasped, object_received, holding_received, motion_expectation]
+    signatures: [duration_too_long, object_grasped, object_received, holding_received, motion_expectation, missing_motion:handover, missing_motion:image]
   - name: no_release
     class_id: 2
     actions: [retract]

@@ -107,7 +107,7 @@ failure_modes:
     actions: [interact, retract]
     description: The person never came to take the object; the robot waited, timed out and kept it.
     recovery: Call the person or move towards them, then offer the object again.
-    signatures: [handover_released, object_given, gripper_empty_open, duration_too_long, motion_expectation]
+    signatures: [handover_released, object_given, gripper_empty_open, duration_too_long, motion_expectation, missing_motion:handover, missing_motion:image]
   - name: no_grasp
     class_id: 2
     actions: [interact, retract]
@@ -119,7 +119,7 @@ failure_modes:
     actions: [interact, retract]
     description: The object fell from the person's hand right after the robot released it.
     recovery: Pick the object up from the floor and hand it over again; release only after a firm pull.
-    signatures: [flow_prediction, video_classifier, motion_expectation]
+    signatures: [flow_prediction, video_classifier, motion_expectation, unexpected_motion:handover]
 human_actions:
   - {id: 0, name: idle}
   - {id: 1, name: approach}

@@ -113,6 +113,8 @@ def test_motion_expectation_flags_missing_and_unexpected_motion(task, nominal, t
     assert (nobody_late > threshold).all() and not (calm_late > threshold).any()
     sentence = scores_nobody[-1][1].evidence
     assert "missing motion" in sentence and "'hand'" in sentence and "'hand_over'" in sentence
+    # named as a failure mode's signatures can name it
+    assert scores_nobody[-1][1].details["expectation"] == "missing_motion:hand"
     falling = synthetic_trial(task, 60, seed=7, events=SceneEvents(fall_at=10, hand_at=36))
     scores_fall = list(replay(detector, falling))
     fall = np.array([s.value for _, s in scores_fall[12:25]])
@@ -120,6 +122,7 @@ def test_motion_expectation_flags_missing_and_unexpected_motion(task, nominal, t
     assert fall.max() > threshold and not (calm_early > threshold).any()
     worst = max(scores_fall[12:25], key=lambda item: item[1].value)[1]
     assert "unexpected motion" in worst.evidence and "'reach'" in worst.evidence
+    assert worst.details["expectation"] == "unexpected_motion:image"  # reach has no region of its own
 
 
 def _values_of(detector: Detector, trial, key: str = "value") -> np.ndarray:
@@ -171,7 +174,7 @@ def test_motion_still_missing_at_an_action_end_is_carried_into_the_next(task) ->
     # without the carry only the score window's tail remains once it has slid past hand_over
     assert without[-3:].mean() < 0.5 * missing_at_end
     assert "still unresolved from the previous action" in scores[75][1].evidence
-    assert "'hand_over'" in scores[75][1].evidence
+    assert "'hand_over'" in scores[75][1].evidence and scores[75][1].details["expectation"] == "missing_motion:hand"
 
 
 def test_calibration_adds_out_of_fold_scores_of_the_training_trials(task) -> None:

@@ -188,8 +188,8 @@ class MotionExpectationDetector(Detector):
     def reset(self) -> None:
         window = max(int(self.config.get("window", 1)), 1)
         self._recent: deque[float] = deque(maxlen=window)
-        self._recent_missing: deque[tuple[float, str]] = deque(maxlen=window)
-        self._carried: tuple[float, str] | None = None
+        self._recent_missing: deque[tuple[float, str, str]] = deque(maxlen=window)  # z, sentence, check
+        self._carried: tuple[float, str, str] | None = None
         self._action_key: tuple[int | None, float] | None = None
         self._cumulative: dict[str, float] = {}
         self._smoothed: dict[str, float] = {}
@@ -250,14 +250,14 @@ class MotionExpectationDetector(Detector):
             out[name] = np.array([m, n_moving / area, peak, -float(v[0]), -float(v[1]), self._cumulative[name]])
         return out
 
-    def _missing_at_end(self) -> tuple[float, str] | None:
+    def _missing_at_end(self) -> tuple[float, str, str] | None:
         """The windowed missing-motion deviation of the action that just ended, if any was missing."""
         if not self.config["carry_missing"] or not self._recent_missing:
             return None
-        z = float(np.mean([z for z, _ in self._recent_missing]))
+        z = float(np.mean([z for z, _, _ in self._recent_missing]))
         if z <= 0:
             return None
-        return z, self._recent_missing[-1][1]
+        return z, self._recent_missing[-1][1], self._recent_missing[-1][2]
 
     # -- learning --------------------------------------------------------------------------
     def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:
@@ -360,8 +360,8 @@ class MotionExpectationDetector(Detector):
             return None
         b, progress = located
         floor = float(self.config["floor_px"])
-        best: tuple[float, str] | None = None
-        missing: list[tuple[float, str]] = []
+        best: tuple[float, str, str] | None = None  # z, sentence, check
+        missing: list[tuple[float, str, str]] = []
         per_region: dict[str, float] = {}
         action = action_name or f"action {action_id}"
         for name, roi, mode in self._regions(action_id):
@@ -374,7 +374,8 @@ class MotionExpectationDetector(Detector):
             z_mag = float(max((value[i] - mean[i]) / spread[i] for i in (MAG, MOVING, PEAK)))
             z_dir = float(np.max(np.abs(value[VX:VY + 1] - mean[VX:VY + 1]) / spread[VX:VY + 1]))
             unexpected = max(z_mag, min(z_dir, z_mag + 3.0))  # direction counts once something moves
-            candidates = [(unexpected, (f"unexpected motion in region '{name}' during '{action}': "
+            candidates = [(unexpected, f"unexpected_motion:{name}",
+                           (f"unexpected motion in region '{name}' during '{action}': "
                                         f"{value[MAG]:.2f} px/frame on average, {value[MOVING]:.0%} of it moving, "
                                         f"towards ({value[VX]:+.1f}, {value[VY]:+.1f}) at {progress:.0%} of the "
                                         f"action; nominal {mean[MAG]:.2f} +- {std[MAG]:.2f} px/frame, "
@@ -386,30 +387,35 @@ class MotionExpectationDetector(Detector):
                 if progress > 1.0 and self.config["extrapolate_missing"]:
                     expected = learned.mean[-1, CUM] * progress  # running late: still owed at the nominal rate
                 z_miss = float(self.config["missing_weight"]) * (expected - value[CUM]) / spread_c
-                candidates.append((z_miss, (f"missing motion in region '{name}' during '{action}': "
+                candidates.append((z_miss, f"missing_motion:{name}",
+                                   (f"missing motion in region '{name}' during '{action}': "
                                             f"{value[CUM]:.1f} px accumulated by {progress:.0%} of the action, "
                                             f"nominal {expected:.1f} +- {std[CUM]:.1f}")))
                 missing.append((z_miss * (float(self.config["whole_image_weight"]) if roi is None else 1.0),
-                                candidates[-1][1]))
+                                candidates[-1][2], candidates[-1][1]))
             if roi is None:  # the whole image backs up the task's own regions, which name the place better
-                candidates = [(z * float(self.config["whole_image_weight"]), text) for z, text in candidates]
-            for z, sentence in candidates:
+                candidates = [(z * float(self.config["whole_image_weight"]), label, text)
+                              for z, label, text in candidates]
+            for z, label, sentence in candidates:
                 per_region[name] = max(per_region.get(name, -np.inf), float(z))
                 if best is None or z > best[0]:
-                    best = (float(z), sentence)
+                    best = (float(z), sentence, label)
         if best is None:
             return None
         cap = float(self.config["max_frame_deviation"])  # 10 sigma is certain; more would only stretch the tail
         self._recent.append(min(best[0], cap))
         if missing:
-            z, sentence = max(missing)
-            self._recent_missing.append((min(z, cap), sentence))
+            z, sentence, label = max(missing)
+            self._recent_missing.append((min(z, cap), sentence, label))
         value, evidence = float(np.mean(self._recent)), best[1]
-        details: dict[str, Any] = {"regions": per_region, "progress": progress, "frame_deviation": best[0]}
+        # the check that deviates most, named as failure-mode signatures can name it ("unexpected_motion:book")
+        details: dict[str, Any] = {"regions": per_region, "progress": progress, "frame_deviation": best[0],
+                                   "expectation": best[2]}
         if self._carried is not None and self._carried[0] > value:
             value = self._carried[0]
             evidence = f"still unresolved from the previous action: {self._carried[1]}"
             details["carried_missing"] = self._carried[0]
+            details["expectation"] = self._carried[2]
         return Score(value=value, evidence=evidence, details=details)
 
     # -- persistence -----------------------------------------------------------------------
