@@ -319,10 +319,15 @@ class MotionExpectationDetector(Detector):
         Needs twice as many training trials as folds; fewer would make the
         folds' statistics much noisier than the final ones.
         """
-        values = [s.value for trial in nominal_trials for _, s in replay(self, trial) if isinstance(s, Score)]
         training = self._training
         folds = int(self.config["calibration_folds"])
-        if folds >= 2 and len(training) >= 2 * folds:  # each fold's statistics still from most of the trials
+        cross_validate = folds >= 2 and len(training) >= 2 * folds  # each fold still learns from most trials
+        # a training trial given for calibration too (no validation trials) is covered by its out-of-fold
+        # scores, which are the honest ones; replaying it in-sample would cost a second pass for nothing
+        seen = {id(t) for t, _ in training} if cross_validate else set()
+        values = [s.value for trial in nominal_trials if id(trial) not in seen
+                  for _, s in replay(self, trial) if isinstance(s, Score)]
+        if cross_validate:
             kept = (self.durations, self.stats)
             try:
                 for k in range(folds):
