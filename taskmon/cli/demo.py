@@ -34,7 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="folder for the data, models and reports (default ./taskmon_demo)")
     p.add_argument("--task", default=DEFAULT_TASK,
                    help=f"bundled task with a simulator scenario (default {DEFAULT_TASK})")
-    p.add_argument("--trials", type=int, default=16, help="trials to simulate (default 16, half with failures)")
+    p.add_argument("--trials", type=int, default=40,
+                   help="trials to simulate (default 40, half with failures; 12 nominal ones train)")
     p.add_argument("--seed", type=int, default=1, help="seed of the simulated dataset (default 1)")
     p.add_argument("--size", default="160x120", metavar="WxH", help="image size of the simulated camera")
     p.add_argument("--no-video", action="store_true", help="skip the annotated videos (faster)")
