@@ -13,8 +13,9 @@ the frame AUC-ROC of each failure mode, and the fit time written in
 row per task and seed, and the median over seeds) under ``--out``; the
 simulated data is shared between detector selections.
 
-Seeds 11 and 12 were used while the detector was designed; report numbers
-from other seeds (the defaults, 21 and 22) as the held-out ones.
+Seeds 11 and 12 were used while the detector was designed (and 21 for one
+early look); report numbers from other seeds (the defaults, 31 and 32, as in
+docs/motion.md) as the held-out ones. About 25 minutes on two cores.
 
     python benchmarks/motion_heldout.py --out runs/heldout                  # 3 tasks x 2 seeds x 56 trials
     python benchmarks/motion_heldout.py --tasks handover_h2r --seeds 23 --out runs/heldout
@@ -99,7 +100,7 @@ def markdown(rows: list[dict], detector: str) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", nargs="*", default=list(TASKS))
-    ap.add_argument("--seeds", nargs="*", type=int, default=[21, 22])
+    ap.add_argument("--seeds", nargs="*", type=int, default=[31, 32])
     ap.add_argument("--trials", type=int, default=56)
     ap.add_argument("--size", default="320x240")
     ap.add_argument("--detectors", default="motion_expectation", help="comma-separated, passed to taskmon fit")
