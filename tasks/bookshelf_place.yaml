@@ -143,4 +143,6 @@ detectors:
   - type: motion_expectation
   # the thesis' motion residuals (camera_residual, body_residual, flow_prediction) are selectable
   # here too; not on by default: their trial-level false-alarm rate is high (docs/motion.md)
-fusion: {strategy: max}
+# an alarm must last 0.15 s (6 frames at 30 fps): on the design seeds nominal trials flickered for at most
+# 1 frame and failures lasted 9 frames or more
+fusion: {strategy: max, min_duration_s: 0.15}
