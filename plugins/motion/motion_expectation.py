@@ -99,6 +99,8 @@ class MotionExpectationDetector(Detector):
             "whole_image_weight": 0.8,
             "moving_px": 0.5,  # per-pixel residual below this is noise
             "floor_px": 0.02,  # added to spreads so a perfectly still nominal region does not divide by 0
+            # moving_px and floor_px are pixels of a frame this wide; other working sizes scale them
+            "reference_width": 320,
             "missing_weight": 1.0,
             "compensate_camera": True,
             "smooth": 0.5,  # EMA factor on the per-frame magnitude (0 = none)
@@ -190,9 +192,15 @@ class MotionExpectationDetector(Detector):
         self._recent: deque[float] = deque(maxlen=window)
         self._recent_missing: deque[tuple[float, str, str]] = deque(maxlen=window)  # z, sentence, check
         self._carried: tuple[float, str, str] | None = None
+        self._scale = getattr(self, "_scale", 1.0)  # working width / reference width (kept across trials)
         self._action_key: tuple[int | None, float] | None = None
         self._cumulative: dict[str, float] = {}
         self._smoothed: dict[str, float] = {}
+
+    def _px_scale(self, width: int) -> float:
+        """Working width over the reference width: thresholds in pixels shrink with the image."""
+        self._scale = float(width) / float(self.config["reference_width"])
+        return self._scale
 
     def _enter(self, key: tuple[int | None, float]) -> None:
         """Start of a new action execution: carry what is still missing, restart the accumulations."""
@@ -219,7 +227,7 @@ class MotionExpectationDetector(Detector):
         body: BodyFrame | None = context.features.get("body")
         keep = None if body is None or body.mask.shape != residual.shape[:2] else ~body.mask
         magnitude = np.sqrt(residual[..., 0] ** 2 + residual[..., 1] ** 2)
-        moving = magnitude > float(self.config["moving_px"])
+        moving = magnitude > float(self.config["moving_px"]) * self._px_scale(frame.size[0])
         size = frame.size
         alpha = float(self.config["smooth"])
         out: dict[str, np.ndarray] = {}
@@ -364,7 +372,7 @@ class MotionExpectationDetector(Detector):
         if located is None:
             return None
         b, progress = located
-        floor = float(self.config["floor_px"])
+        floor = float(self.config["floor_px"]) * self._scale
         best: tuple[float, str, str] | None = None  # z, sentence, check
         missing: list[tuple[float, str, str]] = []
         per_region: dict[str, float] = {}
