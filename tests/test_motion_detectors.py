@@ -210,3 +210,27 @@ def test_a_region_can_exclude_objects_inside_it(task) -> None:
     assert not inside[38 - 20:92 - 20, 58 - 40:82 - 40].any()
     assert inside[:18, :].all() and inside[:, :18].all() and inside[:, 42:].all()
     assert detector._excluded(ObjectROI(name="n", objects=["book"]), context, (160, 120), box) is None
+
+
+def test_pixel_thresholds_scale_with_the_working_width(task) -> None:
+    """moving_px is pixels of a 320-wide frame: at 160 px wide the same motion moves half as many pixels."""
+    from taskmon_plugins.motion.motion_expectation import MOVING, _contexts
+
+    from taskmon.features.cache import FeatureCache
+
+    trial = synthetic_trial(task, 20, seed=3, events=SceneEvents(fall_at=4, hand_at=None))
+
+    def moving_fractions(config):
+        detector = MotionExpectationDetector(task, config)
+        cache = FeatureCache(task, detector.features)
+        out = []
+        for context in _contexts(detector, trial, cache):
+            stats = detector._frame_stats(context)
+            if stats is not None:
+                out.append(stats["image"][MOVING])
+        return np.array(out), detector._scale
+
+    scaled, scale = moving_fractions({})
+    unscaled, unit = moving_fractions({"reference_width": 160})  # the frames' own width: no scaling
+    assert scale == pytest.approx(0.5) and unit == pytest.approx(1.0)
+    assert (scaled >= unscaled).all() and (scaled > unscaled).any()

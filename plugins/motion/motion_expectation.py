@@ -124,6 +124,8 @@ class MotionExpectationDetector(Detector):
         self.stats: dict[tuple[int, str], RegionStats] = {}
         self.durations: dict[int, float] = {}
         self._training: list[tuple[Trial, list[_Record]]] = []  # fit's frame statistics, for calibration
+        # working width over reference_width, from the last frame seen: pixel thresholds shrink with the image
+        self._scale = 1.0
         self.reset()
 
     # -- regions ----------------------------------------------------------------------
@@ -151,40 +153,19 @@ class MotionExpectationDetector(Detector):
         x0, y0, x1, y1 = box
         inside = np.ones((y1 - y0, x1 - x0), dtype=bool)
         for name in roi.exclude:
-            cut = MotionExpectationDetector._box(
-                ObjectROI(name=name, objects=[name], axis="xy", margin=roi.exclude_margin), context, size)
+            cut = _objects_box([name], "xy", roi.exclude_margin, context, size)
             if cut is not None:
                 inside[max(cut[1] - y0, 0):max(cut[3] - y0, 0), max(cut[0] - x0, 0):max(cut[2] - x0, 0)] = False
         return inside
 
     @staticmethod
     def _box(roi: Any, context: FrameContext, size: tuple[int, int]) -> tuple[int, int, int, int] | None:
-        w, h = size
-        frame = context.observation.frame
-        fw = frame.shape[1] if frame is not None else w
-        fh = frame.shape[0] if frame is not None else h
-        sx, sy = w / fw, h / fh
+        """The region at the working size, or None when it is absent or too small this frame."""
         if isinstance(roi, BoxROI):
-            x0, y0, x1, y1 = roi.box
-        elif isinstance(roi, ObjectROI):
-            boxes = [context.observation.object_boxes.get(o) for o in roi.objects]
-            boxes = [b for b in boxes if b is not None and np.all(np.isfinite(b))]
-            if not boxes:
-                return None
-            arr = np.array(boxes, dtype=np.float64)
-            x0, y0 = arr[:, 0].min() - roi.margin, arr[:, 1].min() - roi.margin
-            x1, y1 = arr[:, 2].max() + roi.margin, arr[:, 3].max() + roi.margin
-            if roi.axis == "x":
-                y0, y1 = 0, fh
-            elif roi.axis == "y":
-                x0, x1 = 0, fw
-        else:
-            return None
-        bx0, by0 = int(max(0, np.floor(x0 * sx))), int(max(0, np.floor(y0 * sy)))
-        bx1, by1 = int(min(w, np.ceil(x1 * sx))), int(min(h, np.ceil(y1 * sy)))
-        if bx1 - bx0 < 2 or by1 - by0 < 2:
-            return None
-        return bx0, by0, bx1, by1
+            return _working_box(roi.box, context, size)
+        if isinstance(roi, ObjectROI):
+            return _objects_box(roi.objects, roi.axis, roi.margin, context, size)
+        return None
 
     # -- per-frame statistics -------------------------------------------------------------
     def reset(self) -> None:
@@ -192,15 +173,9 @@ class MotionExpectationDetector(Detector):
         self._recent: deque[float] = deque(maxlen=window)
         self._recent_missing: deque[tuple[float, str, str]] = deque(maxlen=window)  # z, sentence, check
         self._carried: tuple[float, str, str] | None = None
-        self._scale = getattr(self, "_scale", 1.0)  # working width / reference width (kept across trials)
         self._action_key: tuple[int | None, float] | None = None
         self._cumulative: dict[str, float] = {}
         self._smoothed: dict[str, float] = {}
-
-    def _px_scale(self, width: int) -> float:
-        """Working width over the reference width: thresholds in pixels shrink with the image."""
-        self._scale = float(width) / float(self.config["reference_width"])
-        return self._scale
 
     def _enter(self, key: tuple[int | None, float]) -> None:
         """Start of a new action execution: carry what is still missing, restart the accumulations."""
@@ -227,7 +202,8 @@ class MotionExpectationDetector(Detector):
         body: BodyFrame | None = context.features.get("body")
         keep = None if body is None or body.mask.shape != residual.shape[:2] else ~body.mask
         magnitude = np.sqrt(residual[..., 0] ** 2 + residual[..., 1] ** 2)
-        moving = magnitude > float(self.config["moving_px"]) * self._px_scale(frame.size[0])
+        self._scale = frame.size[0] / float(self.config["reference_width"])
+        moving = magnitude > float(self.config["moving_px"]) * self._scale
         size = frame.size
         alpha = float(self.config["smooth"])
         out: dict[str, np.ndarray] = {}
@@ -442,6 +418,44 @@ class MotionExpectationDetector(Detector):
         self.stats = {(int(s["action"]), str(s["region"])): RegionStats(np.array(s["mean"]), np.array(s["std"]),
                                                                         np.array(s["count"]))
                       for s in state.get("stats", [])}
+
+
+def _frame_size(context: FrameContext, size: tuple[int, int]) -> tuple[int, int]:
+    """(width, height) of the camera frame the boxes are given in (the working size when it is absent)."""
+    frame = context.observation.frame
+    return (frame.shape[1], frame.shape[0]) if frame is not None else size
+
+
+def _working_box(box: Sequence[float], context: FrameContext,
+                 size: tuple[int, int]) -> tuple[int, int, int, int] | None:
+    """A box in camera pixels at the working size, clipped; None when under 2 px on a side."""
+    w, h = size
+    fw, fh = _frame_size(context, size)
+    sx, sy = w / fw, h / fh
+    x0, y0, x1, y1 = box
+    bx0, by0 = int(max(0, np.floor(x0 * sx))), int(max(0, np.floor(y0 * sy)))
+    bx1, by1 = int(min(w, np.ceil(x1 * sx))), int(min(h, np.ceil(y1 * sy)))
+    if bx1 - bx0 < 2 or by1 - by0 < 2:
+        return None
+    return bx0, by0, bx1, by1
+
+
+def _objects_box(objects: Sequence[str], axis: str, margin: float, context: FrameContext,
+                 size: tuple[int, int]) -> tuple[int, int, int, int] | None:
+    """Union of the named objects' boxes this frame plus ``margin``, spread along ``axis`` (x: full height)."""
+    boxes = [context.observation.object_boxes.get(o) for o in objects]
+    boxes = [b for b in boxes if b is not None and np.all(np.isfinite(b))]
+    if not boxes:
+        return None
+    arr = np.array(boxes, dtype=np.float64)
+    x0, y0 = arr[:, 0].min() - margin, arr[:, 1].min() - margin
+    x1, y1 = arr[:, 2].max() + margin, arr[:, 3].max() + margin
+    fw, fh = _frame_size(context, size)
+    if axis == "x":
+        y0, y1 = 0, fh
+    elif axis == "y":
+        x0, x1 = 0, fw
+    return _working_box((x0, y0, x1, y1), context, size)
 
 
 def _progress_bin(durations: Mapping[int, float], bins: int, action_id: int | None,
