@@ -65,8 +65,10 @@ def enough_data(detectors: Sequence[Detector], nominal_trials: int) -> tuple[lis
 
 
 def _trials_for(nominal_train: int) -> int:
-    """Trials to simulate so that the split (half failures, 60 % of the nominal ones for training) has enough."""
-    return int(np.ceil(nominal_train / 0.3))
+    """Trials to simulate so that the simulator's split gives this many nominal training trials."""
+    from taskmon.simulator.dataset import DEFAULT_FAILURE_RATE, TRAIN_SHARE
+
+    return int(np.ceil(nominal_train / (TRAIN_SHARE * (1.0 - DEFAULT_FAILURE_RATE))))
 
 
 def _size(text: str) -> tuple[int, int]:

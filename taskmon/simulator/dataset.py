@@ -149,13 +149,19 @@ def plan_outcomes(task: TaskModel, n: int, seed: int, failure_rate: float) -> li
     return [outcomes[i] for i in order]
 
 
+#: shares of the nominal trials that make_split puts in train and val
+TRAIN_SHARE, VAL_SHARE = 0.6, 0.15
+#: fraction of simulated trials with a failure unless asked otherwise
+DEFAULT_FAILURE_RATE = 0.5
+
+
 def make_split(names: list[str], outcomes: list[str | None], seed: int) -> dict[str, list[str]]:
     """train/val: nominal only (about 60 % / 15 % of the nominal trials); test: the other nominal and all failures."""
     nominal = [n for n, o in zip(names, outcomes) if o is None]
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5B17]))
     nominal = [nominal[i] for i in rng.permutation(len(nominal))]
-    n_train = int(round(0.6 * len(nominal)))
-    n_val = int(round(0.15 * len(nominal)))
+    n_train = int(round(TRAIN_SHARE * len(nominal)))
+    n_val = int(round(VAL_SHARE * len(nominal)))
     train, val = sorted(nominal[:n_train]), sorted(nominal[n_train:n_train + n_val])
     test = sorted(set(names) - set(train) - set(val))
     return {"train": train, "val": val, "test": test}
@@ -171,7 +177,8 @@ def _write_one(job: tuple) -> tuple[str, str, int]:
     return name, trial.labels.outcome_name or "nominal", trial.n_frames
 
 
-def simulate_dataset(task: TaskModel | str | Path, n: int, seed: int, out: str | Path, failure_rate: float = 0.5,
+def simulate_dataset(task: TaskModel | str | Path, n: int, seed: int, out: str | Path,
+                     failure_rate: float = DEFAULT_FAILURE_RATE,
                      size: tuple[int, int] | None = None, fps: float | None = None, workers: int | None = None,
                      progress: bool = False) -> dict:
     """Write ``n`` trial folders and ``split.json`` under ``out``; returns a summary (outcome counts, frames)."""
