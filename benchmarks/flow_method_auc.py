@@ -127,7 +127,7 @@ def time_flow(data: Path, methods: list[str], width: int | None, n_pairs: int) -
     split = read_split(data)
     trial_path = find_trials(data, "test" if split and "test" in split else None)[0]
     trial = load_trial(trial_path)
-    from taskmon.monitor.observation import observations_from_trial
+    from taskmon.observation import observations_from_trial
 
     frames = [o.frame for o in observations_from_trial(trial, stop=n_pairs + 1) if o.frame is not None]
     out: dict[str, Any] = {"trial": trial_path.name, "pairs": len(frames) - 1,

@@ -31,7 +31,7 @@ import numpy as np
 from taskmon.detectors.contract import Calibration, Detector, FrameContext, Score, Threshold
 from taskmon.features.cache import FeatureCache
 from taskmon.monitor.monitor import Monitor
-from taskmon.monitor.observation import Observation
+from taskmon.observation import Observation
 from taskmon.task.model import TaskModel
 from taskmon.tracking.timeline import TimelineTracker
 

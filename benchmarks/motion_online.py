@@ -45,7 +45,7 @@ def load_frames(data: Path | None, n: int):  # type: ignore[no-untyped-def]
                         "--out", str(tmp), "--workers", "1"], check=True, capture_output=True)
         data = tmp
     trial = load_trial(find_trials(data)[0])
-    from taskmon.monitor.observation import observations_from_trial
+    from taskmon.observation import observations_from_trial
 
     return list(observations_from_trial(trial))[:n], trial
 

@@ -30,7 +30,7 @@ from py_trees.common import ParallelPolicy, Status
 
 from taskmon.detectors.discovery import build_detectors
 from taskmon.monitor.monitor import Monitor
-from taskmon.monitor.observation import Observation, observations_from_trial
+from taskmon.observation import Observation, observations_from_trial
 from taskmon.task import load_task
 from taskmon.task.model import TaskModel
 from taskmon.tracking.behaviour_tree import ActionScope, BehaviourTreeTracker

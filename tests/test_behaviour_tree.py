@@ -10,7 +10,7 @@ from taskmon_plugins.expectations import ExpectationDetector
 from taskmon.detectors.contract import Detector
 from taskmon.errors import TaskModelError
 from taskmon.monitor.monitor import Monitor
-from taskmon.monitor.observation import Observation
+from taskmon.observation import Observation
 from taskmon.task.model import TaskModel
 from taskmon.tracking.behaviour_tree import ActionScope, BehaviourTreeTracker
 from taskmon.tracking.guard import MonitorGuard

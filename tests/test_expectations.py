@@ -11,7 +11,7 @@ from taskmon.detectors.contract import FrameContext, replay
 from taskmon.detectors.discovery import detector_class
 from taskmon.errors import TaskModelError
 from taskmon.features.cache import FeatureCache
-from taskmon.monitor.observation import observations_from_trial
+from taskmon.observation import observations_from_trial
 from taskmon.task.model import TaskModel
 from taskmon.tracking.timeline import TimelineTracker
 from taskmon.trial.trial import GRIPPER, JOINT_POSITIONS, WRENCH, Stream, Trial

@@ -7,9 +7,8 @@ import math
 import pytest
 from toy_monitoring import toy_task
 
+from taskmon.common import NOMINAL, UNKNOWN_FAILURE
 from taskmon.monitor.fusion import (
-    NOMINAL,
-    UNKNOWN_FAILURE,
     Fired,
     FusionConfig,
     Persistence,

@@ -13,7 +13,7 @@ from taskmon.detectors.contract import FrameContext
 from taskmon.errors import ModelFileError
 from taskmon.features.cache import FeatureCache
 from taskmon.monitor.models_dir import load_models, prepare_models_dir, read_models_json, write_models
-from taskmon.monitor.observation import observations_from_trial
+from taskmon.observation import observations_from_trial
 from taskmon.tracking.timeline import TimelineTracker
 
 

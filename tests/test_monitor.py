@@ -20,8 +20,8 @@ from toy_monitoring import (
 
 from taskmon.detectors.contract import Calibration, Threshold
 from taskmon.monitor.monitor import Monitor
-from taskmon.monitor.observation import Observation, observations_from_trial
 from taskmon.monitor.offline import monitor_trial
+from taskmon.observation import Observation, observations_from_trial
 from taskmon.report.model import Report
 from taskmon.tracking.timeline import TimelineTracker
 

@@ -19,7 +19,7 @@ from taskmon_plugins.motion.synthetic import (
 )
 
 from taskmon.features.cache import FeatureCache
-from taskmon.monitor.observation import observations_from_trial
+from taskmon.observation import observations_from_trial
 from taskmon.robot.camera import intrinsics_matrix
 
 CLASSES = {"flow": motion_features.OpticalFlowFeature, "registration": motion_features.RegistrationFeature,
@@ -186,7 +186,7 @@ def test_flow_direction_is_backward() -> None:
 
 def test_rendered_body_images_give_mask_and_body_flow() -> None:
     """Bookshelf trials carry rendered_body/ images: the mask thresholds them, their flow is the body flow."""
-    from taskmon.monitor.observation import Observation
+    from taskmon.observation import Observation
 
     task = synthetic_task(160, 120)
     task.features["body"] = {"dilate_px": 0, "source": "rendered"}

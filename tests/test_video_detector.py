@@ -24,7 +24,7 @@ from taskmon.detectors.contract import FrameContext
 from taskmon.errors import ModelFileError, PluginError
 from taskmon.features.cache import FeatureCache
 from taskmon.metrics.classification import binary_metrics, classification_report, multiclass_metrics
-from taskmon.monitor.observation import ActionState, observations_from_trial
+from taskmon.observation import ActionState, observations_from_trial
 from taskmon.tracking.timeline import TimelineTracker
 
 TINY = {"n_frames": 8, "size": 24, "width": 4, "epochs": 2, "batch_size": 4, "progress": False, "threads": 1,

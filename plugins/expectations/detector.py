@@ -22,7 +22,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 from taskmon.detectors.contract import Calibration, Detector, FrameContext, ProgressCallback, Score, Threshold
-from taskmon.monitor.observation import ActionState
+from taskmon.observation import ActionState
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
 

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from taskmon.monitor.observation import ActionState, Observation
+from taskmon.observation import ActionState, Observation
 from taskmon.task.graph import order_violations
 from taskmon.task.model import Action, Expectation, TaskModel
 

@@ -2,7 +2,7 @@
 
 A signal is a scalar the roboticist can put a bound on. Names follow the
 task schema's vocabulary; this module turns one into a reader that takes an
-:class:`~taskmon.monitor.observation.Observation` and returns a float (NaN
+:class:`~taskmon.observation.Observation` and returns a float (NaN
 when the observation does not carry the stream, so a missing sensor is "no
 opinion", never a violation).
 
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from taskmon.errors import TaskModelError
-from taskmon.monitor.observation import Observation
+from taskmon.observation import Observation
 from taskmon.trial.trial import WRENCH_AXES
 
 #: Unit shown in the operator's sentences, per signal family.

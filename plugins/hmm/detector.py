@@ -41,7 +41,7 @@ from taskmon_plugins.hmm.progress import (
 from taskmon.detectors.contract import Calibration, Detector, FrameContext, ProgressCallback, Score, Threshold
 from taskmon.errors import ModelFileError, TaskmonError
 from taskmon.features.cache import FeatureCache
-from taskmon.monitor.observation import ActionState, observations_from_trial
+from taskmon.observation import ActionState, observations_from_trial
 from taskmon.trial.trial import JOINT_VELOCITIES, Trial
 
 TASK_MODEL = -1  # key of the single model in per_task mode

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from taskmon.features.cache import FeatureCache
-from taskmon.monitor.observation import Observation
+from taskmon.observation import Observation
 from taskmon.trial.trial import WRENCH_AXES
 
 #: Smallest spread per feature family, in the signal's own units (sensor noise level).

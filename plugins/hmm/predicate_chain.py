@@ -29,7 +29,7 @@ from taskmon_plugins.expectations.signals import SignalReader, signal_reader
 
 from taskmon.detectors.contract import Calibration, Detector, FrameContext, ProgressCallback, Score, Threshold
 from taskmon.errors import TaskmonError
-from taskmon.monitor.observation import ActionState, Observation, observations_from_trial
+from taskmon.observation import ActionState, Observation, observations_from_trial
 from taskmon.trial.trial import Trial
 
 

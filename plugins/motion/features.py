@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from taskmon.features.cache import Feature, FeatureCache
-from taskmon.monitor.observation import Observation
+from taskmon.observation import Observation
 from taskmon.robot.projection import body_mask, expected_body_flow
 from taskmon.task.model import TaskModel
 

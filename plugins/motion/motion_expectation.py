@@ -59,7 +59,7 @@ from taskmon.detectors.contract import (
     replay,
 )
 from taskmon.features.cache import FeatureCache
-from taskmon.monitor.observation import observations_from_trial
+from taskmon.observation import observations_from_trial
 from taskmon.task.model import BoxROI, ObjectROI, TaskModel
 from taskmon.tracking.timeline import TimelineTracker
 from taskmon.trial.trial import Trial

@@ -26,7 +26,7 @@ import torch
 
 from taskmon.detectors.contract import Calibration, Detector, FrameContext, ProgressCallback, Score, Threshold
 from taskmon.errors import PluginError, TrialError
-from taskmon.monitor.observation import ActionState
+from taskmon.observation import ActionState
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
 

@@ -13,8 +13,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from taskmon import __version__
 from taskmon.errors import TaskmonError
+from taskmon.version import __version__
 
 #: Sub-command modules, in the order ``taskmon --help`` lists them.
 COMMANDS = (

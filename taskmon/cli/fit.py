@@ -20,8 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from taskmon.detectors import discovery
 from taskmon.detectors.contract import Detector
 from taskmon.detectors.discovery import build_detectors
@@ -29,6 +27,7 @@ from taskmon.errors import PluginError, TaskmonError, TrialError
 from taskmon.monitor.models_dir import prepare_models_dir, write_models
 from taskmon.task import load_task
 from taskmon.task.model import DetectorSpec, TaskModel
+from taskmon.tracking.durations import expected_durations
 from taskmon.trial.layouts import load_trials, read_split
 from taskmon.trial.trial import Trial
 
@@ -89,19 +88,6 @@ def select_trials(folder: Path) -> FitData:
     if not nominal_val:
         notes.append("thresholds calibrated on the nominal training trials (no nominal val trials)")
     return FitData(nominal_train, train + val, calibration, notes)
-
-
-def expected_durations(task: TaskModel, trials: Sequence[Trial]) -> dict[int, float]:
-    """Mean duration of each action over nominal trials with a recorded timeline (for action progress)."""
-    found: dict[int, list[float]] = {}
-    for trial in trials:
-        if trial.actions is None or trial.actions_predicted or trial.n_frames < 2:
-            continue
-        step = 1.0 / trial.fps if np.isfinite(trial.fps) and trial.fps > 0 else 0.0
-        for action_id, start, end in trial.action_segments():
-            found.setdefault(action_id, []).append(float(trial.frame_times[end] - trial.frame_times[start]) + step)
-    known = {a.id for a in task.actions}
-    return {a: round(float(np.mean(v)), 4) for a, v in sorted(found.items()) if a in known}
 
 
 class _Progress:

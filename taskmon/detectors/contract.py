@@ -26,7 +26,7 @@ import numpy as np
 
 from taskmon.errors import ModelFileError
 from taskmon.features.cache import FeatureCache
-from taskmon.monitor.observation import ActionState, Observation, observations_from_trial
+from taskmon.observation import ActionState, Observation, observations_from_trial
 from taskmon.saved_models import (
     LearnedState,
     check_type_and_version,

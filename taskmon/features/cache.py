@@ -21,7 +21,7 @@ from importlib.metadata import entry_points
 from typing import Any, ClassVar
 
 from taskmon.errors import PluginError
-from taskmon.monitor.observation import Observation
+from taskmon.observation import Observation
 from taskmon.task.model import TaskModel
 
 FEATURE_GROUP = "taskmon.features"

@@ -11,16 +11,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from taskmon.common import NOMINAL
 from taskmon.detectors.contract import DetectorScore
 from taskmon.monitor.fusion import (
-    NOMINAL,
     ActionVerdict,
     Fired,
     Persistence,
     action_verdict,
     expectation_names,
 )
-from taskmon.monitor.observation import ActionState
+from taskmon.observation import ActionState
 from taskmon.report.model import ActionReport, DetectorEvidence, PredictedAction
 from taskmon.task.model import TaskModel
 

@@ -31,12 +31,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from taskmon.common import NOMINAL, UNKNOWN_FAILURE, FusionStrategy
 from taskmon.task.model import FailureMode, TaskModel
-
-STRATEGIES = ("max", "mean", "k_of_n", "weighted", "binary_threshold")
-NOMINAL = "nominal"
-#: Verdict of an action that failed in a way none of the task's failure modes describes.
-UNKNOWN_FAILURE = "unknown_failure"
 
 
 @dataclass(frozen=True)
@@ -50,8 +46,9 @@ class FusionConfig:
     kinematic: frozenset[str] = frozenset()
 
     def __post_init__(self) -> None:
-        if self.strategy not in STRATEGIES:
-            raise ValueError(f"unknown fusion strategy {self.strategy!r} (known: {', '.join(STRATEGIES)})")
+        if self.strategy not in FusionStrategy.values():
+            raise ValueError(f"unknown fusion strategy {self.strategy!r} "
+                             f"(known: {', '.join(FusionStrategy.values())})")
 
     @classmethod
     def from_task(cls, task: TaskModel, detectors: Iterable[Any] = ()) -> FusionConfig:

@@ -24,18 +24,16 @@ import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
-from taskmon import __version__
+from taskmon.common import NOMINAL, UNKNOWN_FAILURE, Level
 from taskmon.detectors.contract import Detector, DetectorScore, FrameContext, Score
 from taskmon.errors import PluginError
 from taskmon.features.cache import Feature, FeatureCache
 from taskmon.monitor.action_summary import ActionTally
 from taskmon.monitor.fusion import (
-    NOMINAL,
-    UNKNOWN_FAILURE,
     Fired,
     FusionConfig,
     choose_failure_mode,
@@ -44,12 +42,11 @@ from taskmon.monitor.fusion import (
     fuse,
 )
 from taskmon.monitor.history import ScoreHistory
-from taskmon.monitor.observation import ActionState, Observation
+from taskmon.observation import ActionState, ActionTracker, Observation
 from taskmon.report.model import (
     ActionReport,
     Artifact,
     DetectorEvidence,
-    Level,
     MonitorHealth,
     Report,
     Segment,
@@ -58,6 +55,7 @@ from taskmon.report.model import (
 from taskmon.task.model import TaskModel
 from taskmon.tracking.timeline import TimelineTracker
 from taskmon.trial.trial import GRIPPER, JOINT_POSITIONS, JOINT_VELOCITIES, TACTILE, WRENCH
+from taskmon.version import __version__
 
 #: Task-YAML modality -> (observation attribute, sensor_times key).
 MODALITY_INPUTS: dict[str, tuple[str, str]] = {
@@ -70,12 +68,6 @@ MODALITY_INPUTS: dict[str, tuple[str, str]] = {
 #: Streams whose readings are checked for NaN.
 NAN_STREAMS = (JOINT_POSITIONS, JOINT_VELOCITIES, WRENCH, GRIPPER, TACTILE)
 WARN_FRACTION = 0.8  # a fused score this close to the threshold is a warning
-
-
-class ActionTracker(Protocol):
-    """Anything that tells the monitor the current action: a recorded timeline, a behaviour tree, a predictor."""
-
-    def update(self, observation: Observation) -> ActionState: ...
 
 
 @dataclass
@@ -264,13 +256,13 @@ class Monitor:
             tally.add_frame(action, t, index, fused, scores, stale)
         failed = tally is not None and tally.failed
         if stale:
-            level: Level = "stale"
+            level = Level.STALE
         elif alarm and failed:
-            level = "error"
+            level = Level.ERROR
         elif alarm or any(s.alarm for s in scores.values()) or (math.isfinite(fused) and fused >= WARN_FRACTION):
-            level = "warn"
+            level = Level.WARN
         else:
-            level = "ok"
+            level = Level.OK
         self.history.append(t, fused, [scores[n].normalised if n in scores else math.nan for n in self._runs], level)
         verdict = NOMINAL
         explanation = onset = None

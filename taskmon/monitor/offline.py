@@ -12,45 +12,13 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-import numpy as np
-
 from taskmon.detectors.contract import Detector
-from taskmon.monitor.monitor import ActionTracker, FrameVerdict, Monitor
-from taskmon.monitor.observation import ActionState, Observation, observations_from_trial
+from taskmon.monitor.monitor import FrameVerdict, Monitor
+from taskmon.observation import ActionTracker, observations_from_trial
 from taskmon.report.model import GroundTruth, Report, Segment
 from taskmon.task.model import TaskModel
-from taskmon.tracking.timeline import TimelineTracker
+from taskmon.tracking.timeline import PredictedTimelineTracker, tracker_for  # noqa: F401  (re-exported)
 from taskmon.trial.trial import Trial, action_segments
-
-
-class PredictedTimelineTracker:
-    """The recorded-timeline tracker for a timeline a model predicted: marks actions as predicted.
-
-    The per-frame confidence comes from ``trial.action_confidence`` (looked
-    up by the observation's index) and is averaged per action in the report.
-    """
-
-    def __init__(self, task: TaskModel, confidence: np.ndarray | None,
-                 expected_durations: Mapping[int, float] | None = None) -> None:
-        self._timeline = TimelineTracker(task, expected_durations)
-        self._confidence = None if confidence is None else np.asarray(confidence, dtype=np.float64)
-
-    def reset(self) -> None:
-        self._timeline.reset()
-
-    def update(self, observation: Observation) -> ActionState:
-        state = self._timeline.update(observation)
-        state.predicted = True
-        if self._confidence is not None and 0 <= observation.index < len(self._confidence):
-            state.confidence = float(self._confidence[observation.index])
-        return state
-
-
-def tracker_for(task: TaskModel, trial: Trial, expected_durations: Mapping[int, float] | None = None) -> ActionTracker:
-    """The tracker a recorded trial calls for: its timeline, marked predicted when a model made it."""
-    if trial.actions_predicted:
-        return PredictedTimelineTracker(task, trial.action_confidence, expected_durations)
-    return TimelineTracker(task, expected_durations)
 
 
 def needs_frames(detectors: Sequence[Detector]) -> bool:

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
+from taskmon.common import NOMINAL
 from taskmon.report.model import ActionReport, Report
 from taskmon.trial.trial import Trial
 
-NOMINAL = "nominal"
 #: Action band colours (colour-blind friendly, light enough for dark text).
 PALETTE = ("#8ecae6", "#ffb703", "#90be6d", "#cdb4db", "#f4a261", "#a8dadc", "#e9c46a", "#b5e48c",
            "#ffc8dd", "#bde0fe", "#d4a373", "#c7f9cc")

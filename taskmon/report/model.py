@@ -14,9 +14,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from taskmon.common import Level
+
 REPORT_SCHEMA_VERSION = 1
 
-Level = Literal["ok", "warn", "error", "stale"]
 
 
 class ReportModel(BaseModel):
@@ -55,7 +56,7 @@ class ActionReport(ReportModel):
     start_frame: int
     end_frame: int
     verdict: str = Field(description="'nominal' or the name of one of the task's failure modes.")
-    level: Level = "ok"
+    level: Level = Level.OK
     onset: float | None = Field(default=None, description="Time (s) the failure was first detected.")
     onset_frame: int | None = None
     confidence: float = Field(ge=0, le=1)

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
+from taskmon.common import NOMINAL
 from taskmon.errors import TrialError
 from taskmon.report.model import Report
 from taskmon.trial.trial import Trial
 
-NOMINAL = "nominal"
 _BG = (40, 40, 40)
 
 

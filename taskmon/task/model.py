@@ -20,6 +20,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
+from taskmon.common import FusionStrategy
+
 SCHEMA_VERSION = 1
 
 Modality = Literal["video", "joints", "wrench", "gripper", "tactile", "human_actions"]
@@ -229,7 +231,7 @@ class DetectorSpec(Strict):
 class Fusion(Strict):
     """How per-detector votes are fused per action."""
 
-    strategy: Literal["max", "mean", "k_of_n", "weighted", "binary_threshold"] = "max"
+    strategy: FusionStrategy = FusionStrategy.MAX
     k: int = Field(default=1, ge=1, description="For k_of_n: alarms needed.")
     min_duration_s: float = Field(
         default=0.0, ge=0, description="An alarm must persist this long before the action is called failed."

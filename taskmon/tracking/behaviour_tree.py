@@ -39,7 +39,7 @@ import py_trees
 from py_trees.common import Status
 
 from taskmon.errors import TaskModelError
-from taskmon.monitor.observation import ActionState, Observation
+from taskmon.observation import ActionState, Observation
 from taskmon.task.model import Action, TaskModel
 from taskmon.tracking.timeline import expected_duration
 

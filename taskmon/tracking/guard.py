@@ -31,7 +31,7 @@ from typing import Any
 import py_trees
 from py_trees.common import Status
 
-from taskmon.monitor.observation import Observation
+from taskmon.observation import Observation
 
 ObservationSource = Callable[[], Observation | None]
 

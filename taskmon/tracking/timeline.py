@@ -10,8 +10,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from taskmon.monitor.observation import ActionState, Observation
+import numpy as np
+
+from taskmon.observation import ActionState, ActionTracker, Observation
 from taskmon.task.model import TaskModel
+from taskmon.trial.trial import Trial
 
 
 def expected_duration(task: TaskModel, action_id: int, learned: Mapping[int, float] | None = None) -> float | None:
@@ -53,3 +56,33 @@ class TimelineTracker:
         return ActionState(id=action_id, name=action.name if action else f"action_{action_id}",
                            start_time=self._start, elapsed=elapsed, progress=progress,
                            index_in_trial=self._count)
+
+
+class PredictedTimelineTracker:
+    """The recorded-timeline tracker for a timeline a model predicted: marks actions as predicted.
+
+    The per-frame confidence comes from ``trial.action_confidence`` (looked
+    up by the observation's index) and is averaged per action in the report.
+    """
+
+    def __init__(self, task: TaskModel, confidence: np.ndarray | None,
+                 expected_durations: Mapping[int, float] | None = None) -> None:
+        self._timeline = TimelineTracker(task, expected_durations)
+        self._confidence = None if confidence is None else np.asarray(confidence, dtype=np.float64)
+
+    def reset(self) -> None:
+        self._timeline.reset()
+
+    def update(self, observation: Observation) -> ActionState:
+        state = self._timeline.update(observation)
+        state.predicted = True
+        if self._confidence is not None and 0 <= observation.index < len(self._confidence):
+            state.confidence = float(self._confidence[observation.index])
+        return state
+
+
+def tracker_for(task: TaskModel, trial: Trial, expected_durations: Mapping[int, float] | None = None) -> ActionTracker:
+    """The tracker a recorded trial calls for: its timeline, marked predicted when a model made it."""
+    if trial.actions_predicted:
+        return PredictedTimelineTracker(task, trial.action_confidence, expected_durations)
+    return TimelineTracker(task, expected_durations)

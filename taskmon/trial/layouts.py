@@ -10,36 +10,15 @@ order. Folders of trials are listed by :func:`find_trials`, honouring a
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
+import taskmon.trial.loaders  # noqa: F401  (the loaders of other datasets register their layouts)
 from taskmon.errors import TrialError
-from taskmon.trial.native import is_native_trial, read_trial
+from taskmon.trial.layout import LAYOUTS, Layout, register_layout  # noqa: F401  (re-exported)
 from taskmon.trial.trial import Trial
 
 
-@dataclass(frozen=True)
-class Layout:
-    name: str
-    recognise: Callable[[Path], bool]
-    load: Callable[[Path], Trial]
-
-
-LAYOUTS: list[Layout] = [Layout("native", is_native_trial, read_trial)]
-
-
-def register_layout(layout: Layout) -> None:
-    LAYOUTS.append(layout)
-
-
-def _ensure_builtin_layouts() -> None:
-    # Loaders of other datasets register themselves on import.
-    import taskmon.trial.loaders  # noqa: F401
-
-
 def layout_of(path: str | Path) -> Layout | None:
-    _ensure_builtin_layouts()
     for layout in LAYOUTS:
         if layout.recognise(Path(path)):
             return layout

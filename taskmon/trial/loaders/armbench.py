@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from taskmon.errors import TaskmonError, TrialError
-from taskmon.trial.layouts import Layout, register_layout
+from taskmon.trial.layout import Layout, register_layout
 from taskmon.trial.native import _load_json
 from taskmon.trial.trial import FrameSource, Labels, Trial
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from taskmon.errors import TrialError
-from taskmon.trial.layouts import Layout, register_layout
+from taskmon.trial.layout import Layout, register_layout
 from taskmon.trial.native import _load_json, _load_npy, _names, check_times, check_values
 from taskmon.trial.trial import (
     JOINT_EFFORTS,

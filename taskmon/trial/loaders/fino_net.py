@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from taskmon.errors import TrialError
-from taskmon.trial.layouts import Layout, register_layout
+from taskmon.trial.layout import Layout, register_layout
 from taskmon.trial.trial import FrameSource, Labels, Trial
 
 FPS = 10.0

@@ -1,5 +1,8 @@
 """What the monitor sees at one instant, and where the robot is in its task.
 
+This module is the vocabulary every layer above the trial shares (features,
+tracking, detectors, the monitor): it imports only the trial layer below it.
+
 An :class:`Observation` is one tick of the robot's senses: a camera frame
 (optional) and the latest readings of each sensor stream, stamped with the
 time they were read so the monitor can tell fresh inputs from stale ones.
@@ -11,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -76,6 +80,17 @@ class ActionState:
     @property
     def known(self) -> bool:
         return self.id is not None
+
+
+class ActionTracker(Protocol):
+    """Anything that tells the monitor the current action: a recorded timeline, a behaviour tree, a predictor.
+
+    ``update`` is called once per observation, in order; a tracker that
+    keeps state between observations may also define ``reset()`` (a new
+    trial starts).
+    """
+
+    def update(self, observation: Observation) -> ActionState: ...
 
 
 def _stream_times(trial: Trial, stream: str) -> np.ndarray | None:
