@@ -21,7 +21,15 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
-from taskmon.detectors.contract import Calibration, Detector, FrameContext, ProgressCallback, Score, Threshold
+from taskmon.detectors.contract import (
+    DEFAULT_TARGET_FPR,
+    Calibration,
+    Detector,
+    FrameContext,
+    ProgressCallback,
+    Score,
+    Threshold,
+)
 from taskmon.observation import ActionState
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
@@ -67,7 +75,7 @@ class ExpectationDetector(Detector):
                 "joint_names": []}  # fallback when observations carry no joint names
 
     @staticmethod
-    def fixed_calibration(target_fpr: float = 0.01) -> Calibration:
+    def fixed_calibration(target_fpr: float = DEFAULT_TARGET_FPR) -> Calibration:
         return Calibration(default=Threshold(threshold=1.0, scale=1.0), target_fpr=target_fpr)
 
     def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:
@@ -76,7 +84,7 @@ class ExpectationDetector(Detector):
             progress(len(trials), len(trials))
         self.fitted = True
 
-    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = 0.01) -> Calibration:
+    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = DEFAULT_TARGET_FPR) -> Calibration:
         """Fixed thresholds: any violation is an alarm, whatever the nominal trials show."""
         self.calibration = self.fixed_calibration(target_fpr)
         return self.calibration

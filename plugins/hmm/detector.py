@@ -38,7 +38,15 @@ from taskmon_plugins.hmm.progress import (
     time_bin,
 )
 
-from taskmon.detectors.contract import Calibration, Detector, FrameContext, ProgressCallback, Score, Threshold
+from taskmon.detectors.contract import (
+    DEFAULT_TARGET_FPR,
+    Calibration,
+    Detector,
+    FrameContext,
+    ProgressCallback,
+    Score,
+    Threshold,
+)
 from taskmon.errors import ModelFileError, TaskmonError
 from taskmon.features.cache import FeatureCache
 from taskmon.observation import ActionState, observations_from_trial
@@ -395,7 +403,7 @@ class HMMDetector(Detector):
         return out
 
     # -- calibration -----------------------------------------------------------------------------------
-    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = 0.01) -> Calibration:
+    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = DEFAULT_TARGET_FPR) -> Calibration:
         """Per-action thresholds on the maximum score of each nominal action execution.
 
         The target false-positive rate is per action execution (an alarm

@@ -27,7 +27,15 @@ from typing import Any, ClassVar
 import numpy as np
 from taskmon_plugins.expectations.signals import SignalReader, signal_reader
 
-from taskmon.detectors.contract import Calibration, Detector, FrameContext, ProgressCallback, Score, Threshold
+from taskmon.detectors.contract import (
+    DEFAULT_TARGET_FPR,
+    Calibration,
+    Detector,
+    FrameContext,
+    ProgressCallback,
+    Score,
+    Threshold,
+)
 from taskmon.errors import TaskmonError
 from taskmon.observation import ActionState, Observation, observations_from_trial
 from taskmon.trial.trial import Trial
@@ -322,7 +330,7 @@ class PredicateChainDetector(Detector):
                               "probability": round(p, 5), "start": start})
 
     # -- calibration -------------------------------------------------------------------------------------
-    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = 0.01) -> Calibration:
+    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = DEFAULT_TARGET_FPR) -> Calibration:
         """Threshold at -log(min_probability): a rule on the chain's probabilities, not a frame quantile.
 
         Nominal transitions are (by construction) seen ones, so their frame

@@ -50,6 +50,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from taskmon.detectors.contract import (
+    DEFAULT_TARGET_FPR,
     Calibration,
     Detector,
     FrameContext,
@@ -291,7 +292,7 @@ class MotionExpectationDetector(Detector):
             learned[key] = RegionStats(mean, std, count)
         return durations, learned
 
-    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = 0.01) -> Calibration:
+    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = DEFAULT_TARGET_FPR) -> Calibration:
         """Threshold from the calibration trials plus out-of-fold scores of the training trials.
 
         A handful of validation trials gives a threshold that swings with

@@ -24,7 +24,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from taskmon.detectors.contract import Calibration, Detector, FrameContext, ProgressCallback, Score, Threshold
+from taskmon.detectors.contract import (
+    DEFAULT_TARGET_FPR,
+    Calibration,
+    Detector,
+    FrameContext,
+    ProgressCallback,
+    Score,
+    Threshold,
+)
 from taskmon.errors import PluginError, TrialError
 from taskmon.observation import ActionState
 from taskmon.task.model import TaskModel
@@ -380,7 +388,7 @@ class VideoClassifierDetector(Detector):
         ]
 
     # -- calibration ------------------------------------------------------------------------------
-    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = 0.01) -> Calibration:
+    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = DEFAULT_TARGET_FPR) -> Calibration:
         """Thresholds on clip verdicts of nominal trials, never below the decision threshold.
 
         The network already has a decision boundary (p = 0.5); nominal trials

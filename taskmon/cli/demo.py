@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taskmon.detectors.contract import Detector
+from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
 from taskmon.detectors.discovery import build_detectors
 from taskmon.errors import PluginError, TaskmonError
 from taskmon.monitor.models_dir import load_models, prepare_models_dir, write_models
@@ -118,10 +118,10 @@ def run(args: argparse.Namespace) -> int:
         raise PluginError(f"every detector of task {task.task!r} wants more nominal trials than "
                           f"{len(fit_data.nominal_train)}; pass a larger --trials")
     _step(f"fitting {', '.join(d.instance_name for d in detectors)}")
-    stats = fit_detectors(task, detectors, fit_data, target_fpr=0.01, quiet=args.quiet)
+    stats = fit_detectors(task, detectors, fit_data, target_fpr=DEFAULT_TARGET_FPR, quiet=args.quiet)
     fit = {"trials_dir": str(data), "nominal_train_trials": len(fit_data.nominal_train),
            "labelled_train_trials": len(fit_data.labelled_train), "calibration_trials": len(fit_data.calibration),
-           "target_fpr": 0.01, "seconds": {n: s["fit_s"] for n, s in stats.items()}, "detectors": stats,
+           "target_fpr": DEFAULT_TARGET_FPR, "seconds": {n: s["fit_s"] for n, s in stats.items()}, "detectors": stats,
            "expected_durations_s": {str(k): v for k, v in expected_durations(task, fit_data.nominal_train).items()}}
     write_models(models_dir, task, detectors, fit=fit)
     models = load_models(models_dir, task)  # what `taskmon monitor` would load

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from taskmon.detectors import discovery
-from taskmon.detectors.contract import Detector
+from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
 from taskmon.detectors.discovery import build_detectors
 from taskmon.errors import PluginError, TaskmonError, TrialError
 from taskmon.monitor.models_dir import prepare_models_dir, write_models
@@ -40,8 +40,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--trials", required=True, type=Path, metavar="DIR",
                    help="dataset folder (with split.json from `taskmon simulate`) or folder of trials")
     p.add_argument("--out", required=True, type=Path, metavar="MODELS_DIR", help="models dir to write")
-    p.add_argument("--target-fpr", type=float, default=0.01,
-                   help="false-positive rate on nominal frames the thresholds aim at (default 0.01)")
+    p.add_argument("--target-fpr", type=float, default=DEFAULT_TARGET_FPR,
+                   help=f"false-positive rate on nominal frames the thresholds aim at (default {DEFAULT_TARGET_FPR:g})")
     p.add_argument("--detectors", default=None, metavar="A,B",
                    help="only these detectors (comma-separated instance names from the task YAML, or installed "
                         "detector plugins the YAML does not list, fitted with their default settings)")

@@ -19,6 +19,7 @@ from typing import Any
 
 from taskmon.errors import TaskmonError
 from taskmon.monitor.models_dir import Models, load_models
+from taskmon.monitor.monitor import DEFAULT_MAX_DETECTOR_MS, DEFAULT_STALE_AFTER_S
 from taskmon.monitor.offline import monitor_trial
 from taskmon.report.model import Artifact, Report
 from taskmon.task import load_task
@@ -41,11 +42,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, metavar="OUT", help="folder for the reports")
     p.add_argument("--split", default=None, help="with a dataset folder: only this split of its split.json")
     p.add_argument("--detectors", default=None, metavar="A,B", help="only these fitted detectors")
-    p.add_argument("--max-detector-ms", type=float, default=1000.0,
+    p.add_argument("--max-detector-ms", type=float, default=DEFAULT_MAX_DETECTOR_MS,
                    help="per-frame time budget of a detector; over it on 10 consecutive frames it is "
-                        "isolated (0: no budget; default 1000)")
-    p.add_argument("--stale-after", type=float, default=0.5, metavar="SECONDS",
-                   help="a sensor reading older than this makes the frame stale (default 0.5)")
+                        f"isolated (0: no budget; default {DEFAULT_MAX_DETECTOR_MS:g})")
+    p.add_argument("--stale-after", type=float, default=DEFAULT_STALE_AFTER_S, metavar="SECONDS",
+                   help=f"a sensor reading older than this makes the frame stale (default {DEFAULT_STALE_AFTER_S:g})")
     p.add_argument("--no-html", action="store_true", help="do not write report.html")
     p.add_argument("--no-video", action="store_true", help="do not write the annotated video")
     return p

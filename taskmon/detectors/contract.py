@@ -39,6 +39,8 @@ from taskmon.tracking.timeline import TimelineTracker
 from taskmon.trial.trial import Trial
 
 FORMAT = "taskmon-detector"
+#: False-positive rate on nominal frames that thresholds aim at unless told otherwise.
+DEFAULT_TARGET_FPR = 0.01
 FORMAT_VERSION = 1
 CONFIG_FILE = "detector.json"
 
@@ -121,7 +123,7 @@ class Calibration:
 
     default: Threshold
     per_action: dict[int, Threshold] = field(default_factory=dict)
-    target_fpr: float = 0.01
+    target_fpr: float = DEFAULT_TARGET_FPR
 
     def for_action(self, action_id: int | None) -> Threshold:
         if action_id is not None and action_id in self.per_action:
@@ -134,7 +136,7 @@ class Calibration:
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Calibration:
-        return cls(default=Threshold(**data["default"]), target_fpr=float(data.get("target_fpr", 0.01)),
+        return cls(default=Threshold(**data["default"]), target_fpr=float(data.get("target_fpr", DEFAULT_TARGET_FPR)),
                    per_action={int(k): Threshold(**v) for k, v in data.get("per_action", {}).items()})
 
 
@@ -190,6 +192,11 @@ class Detector(LearnedState, ABC):
         self.instance_name = instance_name or self.name
         self.calibration: Calibration | None = None
         self.fitted = False
+        #: Learned nominal duration per action id (:func:`taskmon.tracking.durations.expected_durations`),
+        #: set by the fit pipeline before ``fit`` and by ``load_models`` from models.json; every replay of
+        #: a trial gives the action tracker these, so ``ActionState.progress`` is the same while fitting,
+        #: calibrating and monitoring. Empty: progress from the YAML's duration bounds.
+        self.expected_durations: dict[int, float] = {}
 
     # -- configuration ------------------------------------------------------------
     @classmethod
@@ -234,7 +241,7 @@ class Detector(LearnedState, ABC):
         return self.calibrated(self.score_frame(context), context.action.id)
 
     # -- calibration ------------------------------------------------------------------
-    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = 0.01) -> Calibration:
+    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = DEFAULT_TARGET_FPR) -> Calibration:
         """Thresholds at the (1 - target_fpr) quantile of nominal frame scores, per action."""
         values: list[float] = []
         by_action: dict[int, list[float]] = {}

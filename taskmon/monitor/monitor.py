@@ -68,6 +68,10 @@ MODALITY_INPUTS: dict[str, tuple[str, str]] = {
 #: Streams whose readings are checked for NaN.
 NAN_STREAMS = (JOINT_POSITIONS, JOINT_VELOCITIES, WRENCH, GRIPPER, TACTILE)
 WARN_FRACTION = 0.8  # a fused score this close to the threshold is a warning
+#: Default per-frame time budget of one detector, in milliseconds.
+DEFAULT_MAX_DETECTOR_MS = 1000.0
+#: Default age in seconds past which a sensor reading makes the frame stale.
+DEFAULT_STALE_AFTER_S = 0.5
 
 
 @dataclass
@@ -128,8 +132,8 @@ class Monitor:
     """
 
     def __init__(self, task: TaskModel, detectors: Sequence[Detector], tracker: ActionTracker | None = None, *,
-                 trial_name: str = "stream", max_detector_ms: float | None = 1000.0, slow_frames: int = 10,
-                 warmup_frames: int = 3, stale_after_s: float = 0.5, history_frames: int = 20000,
+                 trial_name: str = "stream", max_detector_ms: float | None = DEFAULT_MAX_DETECTOR_MS, slow_frames: int = 10,
+                 warmup_frames: int = 3, stale_after_s: float = DEFAULT_STALE_AFTER_S, history_frames: int = 20000,
                  max_actions: int = 5000,
                  fusion: FusionConfig | None = None, feature_classes: dict[str, type[Feature]] | None = None,
                  timer: Callable[[], float] = _time.perf_counter,
