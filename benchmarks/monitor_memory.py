@@ -29,6 +29,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from taskmon.detectors.contract import Calibration, Detector, FrameContext, Score, Threshold
+from taskmon.detectors.frames import FrameLoop
 from taskmon.features.cache import FeatureCache
 from taskmon.monitor.monitor import Monitor
 from taskmon.observation import Observation
@@ -126,8 +127,8 @@ def timing_run(minutes: float, fps: float) -> dict[str, float]:
     model = task()
     monitor = Monitor(model, detectors(model), trial_name="bench")
     plain = detectors(model)
-    tracker = TimelineTracker(model)
-    cache = FeatureCache(model)
+    loop = FrameLoop(model, FeatureCache(model), TimelineTracker(model))
+    loop.reset()
     monitor_cost: list[float] = []
     baseline_cost: list[float] = []
     for obs in stream(minutes, fps):
@@ -135,11 +136,10 @@ def timing_run(minutes: float, fps: float) -> dict[str, float]:
         monitor.step(obs)
         monitor_cost.append(time.perf_counter() - start)
         start = time.perf_counter()  # baseline: the same detectors called directly, no monitor around them
-        cache.begin_frame(obs)
-        context = FrameContext(obs, tracker.update(obs), cache, model)
+        context = loop.step(obs)
         for d in plain:
             d.score(context)
-        cache.end_frame()
+        loop.end_frame()
         baseline_cost.append(time.perf_counter() - start)
     monitor.finish()
     m, b = statistics.median(monitor_cost) * 1e6, statistics.median(baseline_cost) * 1e6

@@ -71,21 +71,24 @@ def producer(task_name: str, observations, queue, pace_s: float) -> None:  # typ
     import torch
 
     torch.set_num_threads(1)
+    from taskmon.detectors.frames import FrameLoop
     from taskmon.features.cache import FeatureCache
     from taskmon.task import load_task
+    from taskmon.tracking.timeline import TimelineTracker
 
     task = load_task(task_name)
     cache = FeatureCache(task, PRODUCER_FEATURES)
-    cache.reset()
+    loop = FrameLoop(task, cache, TimelineTracker(task))
+    loop.reset()
     start = time.perf_counter()
     for i, obs in enumerate(observations):
         release = start + i * pace_s
         while time.perf_counter() < release:
             time.sleep(0.0005)
         captured = max(release, time.perf_counter()) if pace_s else time.perf_counter()
-        cache.begin_frame(obs)
+        loop.step(obs)
         values = {n: cache.get(n) for n in PRODUCER_FEATURES}
-        cache.end_frame()
+        loop.end_frame()
         flow = values["flow"]
         if flow is not None:  # ship compactly: the flow as float16, without the previous frame
             flow.previous_grey = None
@@ -95,15 +98,15 @@ def producer(task_name: str, observations, queue, pace_s: float) -> None:  # typ
 
 
 def consumer_loop(task, detectors, observations, queue) -> tuple[list[float], float, float]:  # type: ignore[no-untyped-def]
-    from taskmon.detectors.contract import FrameContext
+    from taskmon.detectors.frames import FrameLoop
     from taskmon.features.cache import FeatureCache
     from taskmon.monitor.fusion import FusionConfig, fuse
     from taskmon.tracking.timeline import TimelineTracker
 
     needed = {"expected_camera_motion", *PRODUCER_FEATURES}
     cache = FeatureCache(task, needed)
-    cache.reset()
-    tracker = TimelineTracker(task)
+    loop = FrameLoop(task, cache, TimelineTracker(task))
+    loop.reset()
     for d in detectors:
         d.reset()
     fusion = FusionConfig.from_task(task, detectors)
@@ -116,19 +119,18 @@ def consumer_loop(task, detectors, observations, queue) -> tuple[list[float], fl
         if first is None:
             first = time.perf_counter()
         obs = observations[i]
-        cache.begin_frame(obs)
+        action = loop.track(obs)
+        ctx = loop.context(obs, action)
         for name, value in values.items():
             if name == "flow" and value is not None and value.flow is not None:
                 value.flow = value.flow.astype(np.float32)
             cache._values[name] = value  # the producer's values stand in for computing them here
-        action = tracker.update(obs)
-        ctx = FrameContext(obs, action, cache, task, 0.0)
         normalised = {}
         for d in detectors:
             s = d.calibrated(d.score_frame(ctx), action.id)
             normalised[d.instance_name] = float("nan") if s is None else s.normalised
         fuse(normalised, fusion)
-        cache.end_frame()
+        loop.end_frame()
         last = time.perf_counter()
         latencies.append(last - captured)
     return latencies, first or 0.0, last or 0.0
@@ -151,14 +153,14 @@ def pipelined(task, detectors, observations, pace_s: float) -> dict:  # type: ig
 
 def stage_times(task, detectors, observations, thesis: bool = False) -> dict[str, float]:  # type: ignore[no-untyped-def]
     """Median ms per stage, one process (sequential)."""
-    from taskmon.detectors.contract import FrameContext
+    from taskmon.detectors.frames import FrameLoop
     from taskmon.features.cache import FeatureCache
     from taskmon.monitor.fusion import FusionConfig, fuse
     from taskmon.tracking.timeline import TimelineTracker
 
     cache = FeatureCache(task, ["flow", "body", "registration", "expected_camera_motion"])
-    cache.reset()
-    tracker = TimelineTracker(task)
+    loop = FrameLoop(task, cache, TimelineTracker(task))
+    loop.reset()
     for d in detectors:
         d.reset()
     fusion = FusionConfig.from_task(task, detectors)
@@ -174,17 +176,16 @@ def stage_times(task, detectors, observations, thesis: bool = False) -> dict[str
 
     for obs in observations:
         total, total_cpu = time.perf_counter(), time.process_time()
-        cache.begin_frame(obs)
+        action = loop.track(obs)
+        ctx = loop.context(obs, action)
         for feature in ("flow", "body", "registration", "expected_camera_motion"):
             timed(feature, lambda f=feature: cache.get(f))
-        action = tracker.update(obs)
-        ctx = FrameContext(obs, action, cache, task, 0.0)
         normalised = {}
         for d in detectors:
             s = timed(d.instance_name, lambda d=d, c=ctx, a=action: d.calibrated(d.score_frame(c), a.id))
             normalised[d.instance_name] = float("nan") if s is None else s.normalised
         timed("fusion", lambda n=normalised: fuse(n, fusion))
-        cache.end_frame()
+        loop.end_frame()
         times.setdefault("total", []).append(1000 * (time.perf_counter() - total))
         cpu.setdefault("total", []).append(1000 * (time.process_time() - total_cpu))
     wall = {k: round(statistics.median(v[2:] or v), 2) for k, v in times.items()}

@@ -7,13 +7,11 @@ import pytest
 from taskmon_plugins.expectations import ExpectationDetector
 from taskmon_plugins.expectations.signals import signal_reader
 
-from taskmon.detectors.contract import FrameContext, replay
+from taskmon.detectors.contract import replay
 from taskmon.detectors.discovery import detector_class
+from taskmon.detectors.frames import replay_trial
 from taskmon.errors import TaskModelError
-from taskmon.features.cache import FeatureCache
-from taskmon.observation import observations_from_trial
 from taskmon.task.model import TaskModel
-from taskmon.tracking.timeline import TimelineTracker
 from taskmon.trial.trial import GRIPPER, JOINT_POSITIONS, WRENCH, Stream, Trial
 
 DT = 0.1  # 10 Hz: frame i is at t = i / 10
@@ -71,22 +69,15 @@ def make_trial(segments: list[tuple[int, int]], fz: np.ndarray | None = None, gr
 
 def run(detector: ExpectationDetector, trial: Trial):
     """Feed a trial as the monitor does: frame scores, plus action_ended/trial_ended at boundaries."""
-    tracker = TimelineTracker(detector.task)
-    cache = FeatureCache(detector.task)
-    detector.reset()
     frames, ends = [], []
     previous = None
-    start = float(trial.frame_times[0])
     context = None
-    for obs in observations_from_trial(trial, with_frames=False):
-        cache.begin_frame(obs)
-        action = tracker.update(obs)
-        context = FrameContext(obs, action, cache, detector.task, start)
+    for context in replay_trial(detector.task, trial, with_frames=False, on_start=detector.reset):
+        action = context.action
         if previous is not None and previous.id != action.id:
             ends.append((previous.name, detector.action_ended(previous, context)))
-        frames.append((obs.time, action.name, detector.score(context)))
+        frames.append((context.time, action.name, detector.score(context)))
         previous = action
-        cache.end_frame()
     ends.append((previous.name, detector.trial_ended(context)))
     return frames, ends
 

@@ -9,12 +9,9 @@ import pytest
 from toy_monitoring import WeightDetector, installed, toy_task, toy_trial
 
 from taskmon.detectors import discovery
-from taskmon.detectors.contract import FrameContext
+from taskmon.detectors.frames import replay_trial
 from taskmon.errors import ModelFileError
-from taskmon.features.cache import FeatureCache
 from taskmon.monitor.models_dir import load_models, prepare_models_dir, read_models_json, write_models
-from taskmon.observation import observations_from_trial
-from taskmon.tracking.timeline import TimelineTracker
 
 
 @pytest.fixture
@@ -31,14 +28,7 @@ def fitted(task):
 
 
 def scores(detector, trial):
-    tracker = TimelineTracker(detector.task)
-    cache = FeatureCache(detector.task)
-    out = []
-    for obs in observations_from_trial(trial):
-        cache.begin_frame(obs)
-        out.append(detector.score(FrameContext(obs, tracker.update(obs), cache, detector.task)).normalised)
-        cache.end_frame()
-    return np.array(out)
+    return np.array([detector.score(context).normalised for context in replay_trial(detector.task, trial)])
 
 
 def test_contract_fit_score_calibrate_round_trip(tmp_path, toy_installed):

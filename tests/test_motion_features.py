@@ -18,8 +18,8 @@ from taskmon_plugins.motion.synthetic import (
     wall_homography,
 )
 
+from taskmon.detectors.frames import replay_trial
 from taskmon.features.cache import FeatureCache
-from taskmon.observation import observations_from_trial
 from taskmon.robot.camera import intrinsics_matrix
 
 CLASSES = {"flow": motion_features.OpticalFlowFeature, "registration": motion_features.RegistrationFeature,
@@ -120,13 +120,7 @@ def test_expected_camera_motion_matches_the_scene_ground_truth() -> None:
 
 def _run(task, trial, names):
     cache = FeatureCache(task, names, classes=CLASSES)
-    cache.reset()
-    out = []
-    for obs in observations_from_trial(trial):
-        cache.begin_frame(obs)
-        out.append({n: cache.get(n) for n in names})
-        cache.end_frame()
-    return out
+    return [{n: context.features.get(n) for n in names} for context in replay_trial(task, trial, cache=cache)]
 
 
 def test_registration_agrees_with_kinematics_on_a_nominal_trial() -> None:

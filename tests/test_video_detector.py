@@ -20,12 +20,10 @@ from taskmon_plugins.video.models import (
 from taskmon_plugins.video.outcomes import OutcomeSpace, outcome_at
 from taskmon_plugins.video.toy import toy_dataset, toy_task, toy_trial
 
-from taskmon.detectors.contract import FrameContext
+from taskmon.detectors.frames import replay_trial
 from taskmon.errors import ModelFileError, PluginError
-from taskmon.features.cache import FeatureCache
 from taskmon.metrics.classification import binary_metrics, classification_report, multiclass_metrics
-from taskmon.observation import ActionState, observations_from_trial
-from taskmon.tracking.timeline import TimelineTracker
+from taskmon.observation import ActionState
 
 TINY = {"n_frames": 8, "size": 24, "width": 4, "epochs": 2, "batch_size": 4, "progress": False, "threads": 1,
         "patience": 5}
@@ -90,13 +88,9 @@ def test_untrained_save_load_and_predict_error(task, tmp_path):
 
 def run_monitor_loop(detector: VideoClassifierDetector, trial) -> tuple[list, object]:
     """Drive the detector as the monitor does: score every frame, action_ended on changes, trial_ended."""
-    tracker = TimelineTracker(detector.task)
-    cache = FeatureCache(detector.task, ())
-    detector.reset()
     ended, previous, context = [], None, None
-    for obs in observations_from_trial(trial):
-        state = tracker.update(obs)
-        context = FrameContext(obs, state, cache, detector.task)
+    for context in replay_trial(detector.task, trial, on_start=detector.reset):
+        obs, state = context.observation, context.action
         if previous is not None and previous.id != state.id:
             done = ActionState(previous.id, previous.name, previous.start_time, obs.time - previous.start_time)
             ended.append((done.name, detector.action_ended(done, context)))

@@ -47,10 +47,11 @@ from taskmon.detectors.contract import (
     Score,
     Threshold,
 )
+from taskmon.detectors.frames import replay_trial
 from taskmon.errors import ModelFileError, TaskmonError
-from taskmon.features.cache import FeatureCache
-from taskmon.observation import ActionState, observations_from_trial
-from taskmon.trial.trial import JOINT_VELOCITIES, Trial
+from taskmon.observation import ActionState
+from taskmon.tracking.durations import expected_durations
+from taskmon.trial.trial import JOINT_VELOCITIES, Trial, action_segments
 
 TASK_MODEL = -1  # key of the single model in per_task mode
 
@@ -65,10 +66,8 @@ class TrialSequence:
     times: np.ndarray  # (T,)
 
     def segments(self) -> list[tuple[int, int, int]]:
-        change = np.flatnonzero(np.diff(self.actions) != 0) + 1
-        starts = np.concatenate([[0], change]).astype(int)
-        ends = np.concatenate([change - 1, [len(self.actions) - 1]]).astype(int)
-        return [(int(self.actions[s]), int(s), int(e)) for s, e in zip(starts, ends) if self.actions[s] >= 0]
+        """(action id, first frame, last frame) of each run of a known action (unknown ones are -1)."""
+        return [(a, s, e) for a, s, e in action_segments(self.actions) if a >= 0]
 
 
 @dataclass
@@ -177,14 +176,11 @@ class HMMDetector(Detector):
     def _raw_features(self, trial: Trial) -> np.ndarray:
         assert self.layout is not None
         extractor = FrameFeatures(self.layout, bool(self.config["tare"]), float(self.config["tare_s"]))
-        cache = FeatureCache(self.task, ["flow"]) if self.layout.use_flow else None
-        rows = []
-        for obs in observations_from_trial(trial, with_frames=self.layout.use_flow):
-            if cache is not None:
-                cache.begin_frame(obs)
-            rows.append(extractor.vector(obs, cache))
-            if cache is not None:
-                cache.end_frame()
+        features = ["flow"] if self.layout.use_flow else []
+        rows = [extractor.vector(context.observation, context.features if features else None)
+                for context in replay_trial(self.task, trial, features=features,
+                                            expected_durations=self.expected_durations,
+                                            with_frames=self.layout.use_flow)]
         return np.array(rows).reshape(trial.n_frames, len(self.layout.names))
 
     def _model_input(self, z: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -234,11 +230,7 @@ class HMMDetector(Detector):
             actions = np.where(np.isin(t.actions, list(known)), t.actions, -1).astype(int)
             sequences.append(TrialSequence(t.name, self.normaliser(r), actions, t.frame_times))
         self.action_ids = sorted({a for s in sequences for a, _, _ in s.segments()})
-        durations: dict[int, list[float]] = {}
-        for s in sequences:
-            for a, st, en in s.segments():
-                durations.setdefault(a, []).append(float(s.times[en] - s.times[st]) + 1e-3)
-        self.durations = {a: float(np.median(v)) for a, v in durations.items()}
+        self.durations = expected_durations(self.task, trials, action_ids=known)
         fps = np.median([t.fps for t in trials if np.isfinite(t.fps)] or [30.0])
         self.window_frames = max(1, int(round(float(self.config["window_s"]) * fps)))
 

@@ -36,8 +36,9 @@ from taskmon.detectors.contract import (
     Score,
     Threshold,
 )
+from taskmon.detectors.frames import replay_trial
 from taskmon.errors import TaskmonError
-from taskmon.observation import ActionState, Observation, observations_from_trial
+from taskmon.observation import ActionState, Observation
 from taskmon.trial.trial import Trial
 
 
@@ -221,8 +222,8 @@ class PredicateChainDetector(Detector):
     def _states(self, trial: Trial) -> list[tuple[int | None, float, str]]:
         grounding = PredicateGrounding(self.predicates, trial.joint_names, float(self.config["debounce_s"]),
                                        float(self.config["tare_s"]))
-        return [(obs.action_id, obs.time, encode(grounding.update(obs)))
-                for obs in observations_from_trial(trial, with_frames=False)]
+        return [(c.observation.action_id, c.time, encode(grounding.update(c.observation)))
+                for c in replay_trial(self.task, trial, expected_durations=self.expected_durations, with_frames=False)]
 
     def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:
         self.transitions, self.starts = {}, {}

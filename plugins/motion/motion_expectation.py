@@ -59,10 +59,10 @@ from taskmon.detectors.contract import (
     Threshold,
     replay,
 )
+from taskmon.detectors.frames import replay_trial
 from taskmon.features.cache import FeatureCache
-from taskmon.observation import observations_from_trial
 from taskmon.task.model import BoxROI, ObjectROI, TaskModel
-from taskmon.tracking.timeline import TimelineTracker
+from taskmon.tracking.durations import expected_durations
 from taskmon.trial.trial import Trial
 
 from .features import BodyFrame, FlowFrame, camera_flow
@@ -261,12 +261,7 @@ class MotionExpectationDetector(Detector):
     def _learn(self, training: Sequence[tuple[Trial, list[_Record]]]
                ) -> tuple[dict[int, float], dict[tuple[int, str], RegionStats]]:
         """Nominal action durations and per-bin region statistics from recorded frame statistics."""
-        lengths: dict[int, list[float]] = {}
-        for trial, _ in training:
-            for action_id, start, end in trial.action_segments():
-                lengths.setdefault(action_id, []).append(
-                    float(trial.frame_times[end] - trial.frame_times[start]) + 1.0 / max(trial.fps, 1e-6))
-        durations = {a: float(np.median(v)) for a, v in lengths.items()}
+        durations = expected_durations(self.task, [trial for trial, _ in training])
         bins = int(self.config["bins"])
         samples: dict[tuple[int, str], list[list[np.ndarray]]] = {}
         for _, records in training:
@@ -477,15 +472,6 @@ def _nearest_filled(per_bin: list[list[np.ndarray]], b: int) -> int | None:
 
 
 def _contexts(detector: Detector, trial: Trial, cache: FeatureCache):  # type: ignore[no-untyped-def]
-    """Replay a trial as FrameContexts with a shared cache (fit-time counterpart of the monitor's loop)."""
-    from taskmon.detectors.contract import FrameContext
-
-    cache.reset()
-    tracker = TimelineTracker(detector.task)
-    detector.reset()
-    start = float(trial.frame_times[0]) if trial.n_frames else 0.0
-    for observation in observations_from_trial(trial, with_frames=True):
-        cache.begin_frame(observation)
-        action = tracker.update(observation)
-        yield FrameContext(observation, action, cache, detector.task, start)
-        cache.end_frame()
+    """Replay a trial as FrameContexts with a shared cache (the one frame loop, with the detector's reset)."""
+    return replay_trial(detector.task, trial, cache=cache, expected_durations=detector.expected_durations,
+                        with_frames=True, on_start=detector.reset)

@@ -1,15 +1,9 @@
-"""The detector plugin contract and plugin discovery."""
+"""The detector plugin contract, the one frame loop, and plugin discovery."""
 
-from taskmon.detectors.contract import (
-    Calibration,
-    Detector,
-    DetectorScore,
-    FrameContext,
-    Score,
-    Threshold,
-    replay,
-)
+from taskmon.detectors.contract import Detector, replay
 from taskmon.detectors.discovery import build_detectors, detector_class, installed_detectors
+from taskmon.detectors.frames import FrameContext, FrameLoop, replay_trial
+from taskmon.detectors.score import DEFAULT_TARGET_FPR, Calibration, DetectorScore, Score, Threshold
 
-__all__ = ["Calibration", "Detector", "DetectorScore", "FrameContext", "Score", "Threshold", "build_detectors",
-           "detector_class", "installed_detectors", "replay"]
+__all__ = ["DEFAULT_TARGET_FPR", "Calibration", "Detector", "DetectorScore", "FrameContext", "FrameLoop", "Score",
+           "Threshold", "build_detectors", "detector_class", "installed_detectors", "replay", "replay_trial"]

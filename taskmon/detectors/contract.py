@@ -15,18 +15,18 @@ book is not normal while idle.
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
+from taskmon.detectors.frames import FrameContext, needs_frames, replay_trial
+from taskmon.detectors.score import DEFAULT_TARGET_FPR, Calibration, DetectorScore, Score, Threshold
 from taskmon.errors import ModelFileError
 from taskmon.features.cache import FeatureCache
-from taskmon.observation import ActionState, Observation, observations_from_trial
+from taskmon.observation import ActionState
 from taskmon.saved_models import (
     LearnedState,
     check_type_and_version,
@@ -35,123 +35,15 @@ from taskmon.saved_models import (
     write_marked,
 )
 from taskmon.task.model import TaskModel
-from taskmon.tracking.timeline import TimelineTracker
 from taskmon.trial.trial import Trial
 
+__all__ = ["CONFIG_FILE", "DEFAULT_TARGET_FPR", "FORMAT", "FORMAT_VERSION", "Calibration", "Detector",
+           "DetectorScore", "FrameContext", "ProgressCallback", "Score", "Threshold", "read_detector_meta",
+           "read_tensors", "replay"]
+
 FORMAT = "taskmon-detector"
-#: False-positive rate on nominal frames that thresholds aim at unless told otherwise.
-DEFAULT_TARGET_FPR = 0.01
 FORMAT_VERSION = 1
 CONFIG_FILE = "detector.json"
-
-
-@dataclass
-class FrameContext:
-    """Everything a detector may look at for one frame."""
-
-    observation: Observation
-    action: ActionState
-    features: FeatureCache
-    task: TaskModel
-    trial_start: float = 0.0
-    #: Folder where a detector may write files for the report (key frames, crops); None offline.
-    #: A detector lists what it wrote in ``Score.details["artifacts"]`` as dicts with the fields of
-    #: :class:`taskmon.report.model.Artifact`; the monitor copies them into the report.
-    artifacts_dir: Path | None = None
-
-    @property
-    def time(self) -> float:
-        return self.observation.time
-
-    @property
-    def index(self) -> int:
-        return self.observation.index
-
-    @property
-    def frame(self) -> np.ndarray | None:
-        return self.observation.frame
-
-
-@dataclass
-class Score:
-    """A detector's raw opinion on a frame (or an action, or a trial).
-
-    ``value`` is higher when more anomalous, NaN when the detector has no
-    opinion. ``evidence`` is one sentence an operator can read ("wrench.fz
-    = 1.2 N, expected above 3.0 N"); ``failure_mode`` names the task's
-    failure mode the detector believes in, if it can tell.
-    """
-
-    value: float
-    evidence: str | None = None
-    failure_mode: str | None = None
-    details: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass
-class Threshold:
-    """Affine map of raw scores to the common scale: 0 at the nominal median, 1 at the threshold."""
-
-    threshold: float
-    scale: float = 1.0
-
-    def normalise(self, value: float) -> float:
-        if not math.isfinite(value):
-            return float("nan")
-        return 1.0 + (value - self.threshold) / self.scale
-
-    @classmethod
-    def from_nominal(cls, values: np.ndarray, target_fpr: float) -> Threshold:
-        """Threshold at the (1 - target_fpr) quantile of nominal scores (the maximum when 0)."""
-        values = np.asarray(values, dtype=np.float64)
-        values = values[np.isfinite(values)]
-        if len(values) == 0:
-            return cls(threshold=1.0, scale=1.0)
-        q = 1.0 - float(target_fpr)
-        threshold = float(np.max(values)) if q >= 1.0 else float(np.quantile(values, q, method="higher"))
-        median = float(np.median(values))
-        spread = threshold - median
-        if not spread > 0:
-            spread = max(abs(threshold) * 0.1, float(np.std(values)), 1e-6)
-            threshold = threshold + 1e-9  # a constant nominal score must not alarm on itself
-        return cls(threshold=threshold, scale=spread)
-
-
-@dataclass
-class Calibration:
-    """Thresholds of one detector: a default and optionally one per action id."""
-
-    default: Threshold
-    per_action: dict[int, Threshold] = field(default_factory=dict)
-    target_fpr: float = DEFAULT_TARGET_FPR
-
-    def for_action(self, action_id: int | None) -> Threshold:
-        if action_id is not None and action_id in self.per_action:
-            return self.per_action[action_id]
-        return self.default
-
-    def to_json(self) -> dict[str, Any]:
-        return {"default": asdict(self.default), "target_fpr": self.target_fpr,
-                "per_action": {str(k): asdict(v) for k, v in self.per_action.items()}}
-
-    @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> Calibration:
-        return cls(default=Threshold(**data["default"]), target_fpr=float(data.get("target_fpr", DEFAULT_TARGET_FPR)),
-                   per_action={int(k): Threshold(**v) for k, v in data.get("per_action", {}).items()})
-
-
-@dataclass
-class DetectorScore:
-    """A calibrated score as the monitor, the fusion and the report see it."""
-
-    detector: str
-    value: float
-    normalised: float
-    threshold: float
-    alarm: bool
-    evidence: str | None = None
-    failure_mode: str | None = None
-    details: dict[str, Any] = field(default_factory=dict)
 
 
 ProgressCallback = Callable[[int, int], None]
@@ -319,18 +211,11 @@ def replay(detector: Detector, trial: Trial, cache: FeatureCache | None = None,
     """Feed a recorded trial through one detector; yield (action id, raw score) per frame.
 
     Used by calibration and by detectors that need their own scores on
-    training trials. The monitor does the same for many detectors at once.
+    training trials: :func:`~taskmon.detectors.frames.replay_trial` with the
+    detector's features, its reset, and its learned action durations.
     """
-    needs_frames = with_frames if with_frames is not None else ("video" in detector.modalities
-                                                                or bool(detector.features))
-    cache = cache or FeatureCache(detector.task, detector.features)
-    cache.reset()
-    tracker = TimelineTracker(detector.task)
-    detector.reset()
-    start = float(trial.frame_times[0]) if trial.n_frames else 0.0
-    for observation in observations_from_trial(trial, with_frames=needs_frames):
-        cache.begin_frame(observation)
-        action = tracker.update(observation)
-        context = FrameContext(observation, action, cache, detector.task, start)
-        yield action.id, detector.score_frame(context)
-        cache.end_frame()
+    frames = needs_frames([detector]) if with_frames is None else with_frames
+    for context in replay_trial(detector.task, trial, features=detector.features, cache=cache,
+                                expected_durations=detector.expected_durations, with_frames=frames,
+                                on_start=detector.reset):
+        yield context.action.id, detector.score_frame(context)

@@ -30,6 +30,7 @@ import numpy as np
 
 from taskmon.common import NOMINAL, UNKNOWN_FAILURE, Level
 from taskmon.detectors.contract import Detector, DetectorScore, FrameContext, Score
+from taskmon.detectors.frames import FrameLoop
 from taskmon.errors import PluginError
 from taskmon.features.cache import Feature, FeatureCache
 from taskmon.monitor.action_summary import ActionTally
@@ -155,6 +156,7 @@ class Monitor:
         self.artifacts_dir = Path(artifacts_dir) if artifacts_dir is not None else None
         needed = list(dict.fromkeys(f for d in self.detectors for f in getattr(d, "features", ())))
         self.cache = FeatureCache(task, needed, classes=feature_classes)
+        self.frames = FrameLoop(task, self.cache, self.tracker, self.artifacts_dir)
         self._history_frames = history_frames
         self.max_actions = max(int(max_actions), 1)
         self.reset()
@@ -168,9 +170,7 @@ class Monitor:
         self._types = {d.instance_name: d.name for d in self.detectors}
         for run in self._runs.values():
             self._guarded(run, "reset", run.detector.reset)
-        self.cache.reset()
-        if hasattr(self.tracker, "reset"):
-            self.tracker.reset()  # type: ignore[attr-defined]
+        self.frames.reset()
         self.history = ScoreHistory(list(self._runs), capacity=self._history_frames)
         self._inputs = _InputHealth()
         self._actions: list[ActionReport] = []
@@ -178,7 +178,6 @@ class Monitor:
         self._current: ActionTally | None = None
         self._current_key: tuple[Any, ...] | None = None
         self._last_context: FrameContext | None = None
-        self._trial_start: float | None = None
         self._last_time: float | None = None
         self._backwards = 0
         self._frames = 0
@@ -210,14 +209,12 @@ class Monitor:
         t = float(observation.time)
         # a live source may not number its observations: then the monitor counts them
         index = int(observation.index) if observation.index or self._frames == 0 else self._frames
-        if self._trial_start is None:
-            self._trial_start = t
-        elif self._last_time is not None and t < self._last_time:
+        if self._last_time is not None and t < self._last_time:
             self._backwards += 1
         self._last_time = t
         self._frames += 1
         bad_streams = self._count_nan(observation)
-        action = self.tracker.update(observation)
+        action = self.frames.track(observation)
         key = (action.id, action.index_in_trial, action.start_time) if action.known else None
         if key != self._current_key:
             self._end_action()
@@ -229,9 +226,7 @@ class Monitor:
         if not action.known:
             self._outside_frames += 1
 
-        self.cache.begin_frame(observation)
-        context = FrameContext(observation, action, self.cache, self.task, self._trial_start,
-                               artifacts_dir=self.artifacts_dir)
+        context = self.frames.context(observation, action)
         missing = self._missing_inputs(observation, bad_streams)
         scores: dict[str, DetectorScore] = {}
         stale_inputs: set[str] = set()
@@ -246,7 +241,7 @@ class Monitor:
             if score is not None:
                 scores[name] = score
         try:
-            self.cache.end_frame()
+            self.frames.end_frame()
         except Exception as exc:  # noqa: BLE001 - a feature plugin must not stop the monitor
             self._warn(f"feature cache failed at frame {index}: {type(exc).__name__}: {exc}")
         self._last_context = context

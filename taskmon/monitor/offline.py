@@ -13,17 +13,13 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from taskmon.detectors.contract import Detector
+from taskmon.detectors.frames import needs_frames
 from taskmon.monitor.monitor import FrameVerdict, Monitor
 from taskmon.observation import ActionTracker, observations_from_trial
 from taskmon.report.model import GroundTruth, Report, Segment
 from taskmon.task.model import TaskModel
 from taskmon.tracking.timeline import PredictedTimelineTracker, tracker_for  # noqa: F401  (re-exported)
 from taskmon.trial.trial import Trial, action_segments
-
-
-def needs_frames(detectors: Sequence[Detector]) -> bool:
-    """Decode video only when some detector looks at frames or at image features."""
-    return any("video" in getattr(d, "modalities", ()) or bool(getattr(d, "features", ())) for d in detectors)
 
 
 def monitor_trial(task: TaskModel, detectors: Sequence[Detector], trial: Trial, *,
@@ -33,8 +29,11 @@ def monitor_trial(task: TaskModel, detectors: Sequence[Detector], trial: Trial, 
     """Monitor a recorded trial and return its report (``monitor_options`` go to :class:`Monitor`).
 
     ``on_frame`` sees every :class:`FrameVerdict` (``taskmon eval`` collects
-    per-frame scores this way).
+    per-frame scores this way). The trial's tracker gets ``expected_durations``,
+    by default the ones the detectors were fitted with.
     """
+    if expected_durations is None:
+        expected_durations = learned_durations(detectors)
     monitor = Monitor(task, detectors, tracker or tracker_for(task, trial, expected_durations),
                       trial_name=trial.name, **monitor_options)
     frames = needs_frames(detectors) if with_frames is None else with_frames
@@ -44,6 +43,15 @@ def monitor_trial(task: TaskModel, detectors: Sequence[Detector], trial: Trial, 
             on_frame(verdict)
     report = monitor.finish()
     return attach_recording(report, task, trial)
+
+
+def learned_durations(detectors: Sequence[Detector]) -> dict[int, float]:
+    """The expected action durations the detectors were fitted with (the first detector that has them)."""
+    for detector in detectors:
+        durations = getattr(detector, "expected_durations", None)
+        if durations:
+            return dict(durations)
+    return {}
 
 
 def attach_recording(report: Report, task: TaskModel, trial: Trial) -> Report:
