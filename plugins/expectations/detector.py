@@ -7,10 +7,10 @@ violation's relative margin`` (at most 5) when one does not, so its fixed
 calibration (threshold 1, scale 1) makes any violation an alarm and keeps
 the common scale's meaning: 0 nominal, >= 1 alarm.
 
-``Score.details["violations"]`` lists the names of the violated
+``Score.details.violations`` lists the names of the violated
 expectations (the YAML ``name``, or ``duration_too_long``,
 ``duration_too_short``, ``action_order``) so the fusion can match a failure
-mode's ``signatures``; ``Score.details["items"]`` holds each violation with
+mode's ``signatures``; ``Score.details.items`` holds each violation with
 its time, value, bound and margin. End-of-action checks (too short,
 ``at_end``, ``eventually`` on an action that ended before its deadline)
 come from :meth:`action_ended` and :meth:`trial_ended`.
@@ -28,24 +28,25 @@ from taskmon.detectors.contract import (
     FrameContext,
     ProgressCallback,
     Score,
+    ScoreDetails,
     Threshold,
 )
 from taskmon.observation import ActionState
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
 
-from .rules import ExpectationChecker, Violation
+from .rules import ACTION_ORDER, DURATION_TOO_LONG, DURATION_TOO_SHORT, ExpectationChecker, Violation
 
 
 def violations_score(violations: list[Violation]) -> Score:
     """One Score for a set of violations: the worst severity, every sentence, every name."""
     if not violations:
-        return Score(value=0.0, details={"violations": [], "items": []})
+        return Score(value=0.0)
     names = list(dict.fromkeys(v.name for v in violations))
     return Score(value=max(v.severity for v in violations),
                  evidence="; ".join(v.sentence for v in violations),
                  failure_mode=None,
-                 details={"violations": names, "items": [v.to_json() for v in violations]})
+                 details=ScoreDetails(violations=names, items=[v.to_json() for v in violations]))
 
 
 class ExpectationDetector(Detector):
@@ -92,6 +93,11 @@ class ExpectationDetector(Detector):
     def reset(self) -> None:
         self.checker.reset()
 
+    def signature_names(self) -> frozenset[str]:
+        """The instance name, every YAML expectation's name, and the built-in duration and order checks."""
+        names = {e.name for action in self.task.actions for e in action.expectations}
+        return frozenset({self.instance_name, *names, DURATION_TOO_LONG, DURATION_TOO_SHORT, ACTION_ORDER})
+
     def score_frame(self, context: FrameContext) -> Score:
         start = context.trial_start if context.trial_start else None
         return violations_score(self.checker.frame(context.observation, context.action, start))
@@ -99,7 +105,7 @@ class ExpectationDetector(Detector):
     def action_ended(self, action: ActionState, context: FrameContext | None) -> Score:
         found = self.checker.action_ended(None if context is None else context.time)
         score = violations_score(found)
-        score.details["action"] = action.name
+        score.details.extras["action"] = action.name
         return score
 
     def trial_ended(self, context: FrameContext | None) -> Score:

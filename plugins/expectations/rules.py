@@ -35,7 +35,7 @@ from taskmon.task.model import Action, Expectation, TaskModel
 
 from .signals import SignalReader, format_value, signal_reader
 
-#: Names under which the non-YAML checks appear in Score.details["violations"] (for failure-mode signatures).
+#: Names under which the non-YAML checks appear in Score.details.violations (for failure-mode signatures).
 DURATION_TOO_LONG = "duration_too_long"
 DURATION_TOO_SHORT = "duration_too_short"
 ACTION_ORDER = "action_order"

@@ -56,6 +56,7 @@ from taskmon.detectors.contract import (
     FrameContext,
     ProgressCallback,
     Score,
+    ScoreDetails,
     Threshold,
     replay,
 )
@@ -144,6 +145,16 @@ class MotionExpectationDetector(Detector):
             if mode != "skip":
                 out.append((roi.name, roi, mode))
         return out
+
+    def signature_names(self) -> frozenset[str]:
+        """The instance name and ``unexpected_motion:<region>`` / ``missing_motion:<region>`` of every region."""
+        names = {self.instance_name}
+        for action in self.task.actions:
+            for region, _, mode in self._regions(action.id):
+                names.add(f"unexpected_motion:{region}")
+                if mode in ("some", "both"):
+                    names.add(f"missing_motion:{region}")
+        return frozenset(names)
 
     @staticmethod
     def _excluded(roi: Any, context: FrameContext, size: tuple[int, int],
@@ -394,13 +405,13 @@ class MotionExpectationDetector(Detector):
             self._recent_missing.append((min(z, cap), sentence, label))
         value, evidence = float(np.mean(self._recent)), best[1]
         # the check that deviates most, named as failure-mode signatures can name it ("unexpected_motion:book")
-        details: dict[str, Any] = {"regions": per_region, "progress": progress, "frame_deviation": best[0],
-                                   "expectation": best[2]}
+        details = ScoreDetails(check=best[2], extras={"regions": per_region, "progress": progress,
+                                                     "frame_deviation": best[0]})
         if self._carried is not None and self._carried[0] > value:
             value = self._carried[0]
             evidence = f"still unresolved from the previous action: {self._carried[1]}"
-            details["carried_missing"] = self._carried[0]
-            details["expectation"] = self._carried[2]
+            details.extras["carried_missing"] = self._carried[0]
+            details.check = self._carried[2]
         return Score(value=value, evidence=evidence, details=details)
 
     # -- persistence -----------------------------------------------------------------------

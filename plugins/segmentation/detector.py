@@ -7,7 +7,7 @@ failure modes) and the human's current action. The raw score is
 before the failure is certain, which is the point of an early warning. The
 most likely failure class names the failure mode. The human-action
 predictions, collected frame by frame, come back at the end of the trial
-in ``Score.details["human_actions"]`` (a list of report ``Segment``
+in ``Score.details.human_actions`` (a list of report ``Segment``
 dictionaries) for the report.
 
 It learns from labelled failures (``learns_from_failures``): the outcome
@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 from taskmon_plugins.segmentation.model import DEFAULTS, OnlineRunner, SegmentationModel
 
-from taskmon.detectors.contract import Detector, FrameContext, ProgressCallback, Score
+from taskmon.detectors.contract import Detector, FrameContext, ProgressCallback, Score, ScoreDetails
 from taskmon.errors import PluginError
 from taskmon.metrics.segmentation import accuracy_by_progress, outcome_accuracy, segmentation_scores
 from taskmon.task.model import TaskModel
@@ -87,19 +87,19 @@ class SegmentationDetector(Detector):
                 raise PluginError("segmentation detector: not trained (run taskmon fit first)")
         obs = context.observation
         out = self._runner.step(obs.frame, obs.wrench, obs.gripper, self.task.robot.name, obs.joint_positions)
-        details: dict[str, Any] = {}
+        details = ScoreDetails()
         if "human" in out:
             name, p = self._record_human(out["human"], context)
-            details["human_action"] = name
-            details["human_action_confidence"] = round(p, 4)
+            details.extras["human_action"] = name
+            details.extras["human_action_confidence"] = round(p, 4)
         if "robot" in out:
             k = int(np.argmax(out["robot"]))
-            details["robot_action"] = self.model.vocab.names["robot"][k]
+            details.extras["robot_action"] = self.model.vocab.names["robot"][k]
         if "outcome" not in out:
             return Score(float("nan"), details=details)
         return self._outcome_score(out["outcome"], details)
 
-    def _outcome_score(self, probs: np.ndarray, details: dict[str, Any], when: str = "now") -> Score:
+    def _outcome_score(self, probs: np.ndarray, details: ScoreDetails, when: str = "now") -> Score:
         names = self.model.vocab.names["outcome"]
         ids = self.model.vocab.ids["outcome"]
         nominal = ids.index(0) if 0 in ids else None
@@ -111,7 +111,7 @@ class SegmentationDetector(Detector):
             best = max(failures, key=lambda i: probs[i])
             mode = names[best]
             evidence += f"; most likely failure: {mode} ({float(probs[best]):.2f})"
-        details["outcome_probabilities"] = {n: round(float(p), 4) for n, p in zip(names, probs)}
+        details.extras["outcome_probabilities"] = {n: round(float(p), 4) for n, p in zip(names, probs)}
         return Score(value=1.0 - p_nominal, evidence=evidence, failure_mode=mode, details=details)
 
     def human_segments(self) -> list[dict[str, Any]]:
@@ -130,8 +130,8 @@ class SegmentationDetector(Detector):
         segments = self.human_segments()
         last = self._last_outcome()
         if last is None:
-            return Score(float("nan"), details={"human_actions": segments}) if segments else None
-        score = self._outcome_score(last, {"human_actions": segments}, when="at the end")
+            return Score(float("nan"), details=ScoreDetails(human_actions=segments)) if segments else None
+        score = self._outcome_score(last, ScoreDetails(human_actions=segments), when="at the end")
         return score
 
     def _last_outcome(self) -> np.ndarray | None:

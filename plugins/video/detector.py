@@ -31,6 +31,7 @@ from taskmon.detectors.contract import (
     FrameContext,
     ProgressCallback,
     Score,
+    ScoreDetails,
     Threshold,
 )
 from taskmon.errors import PluginError, TrialError
@@ -357,10 +358,10 @@ class VideoClassifierDetector(Detector):
             evidence = f"video classifier: {what} look like {verdict.failure_mode} (p = {verdict.value:.2f})"
         else:
             evidence = f"video classifier: {what} look nominal (failure p = {verdict.value:.2f})"
-        details: dict[str, Any] = {"probabilities": probs,
-                                   "frames": [[int(items[i].index) for i in clip] for clip in verdict.indices]}
+        details = ScoreDetails(extras={"probabilities": probs,
+                                       "frames": [[int(items[i].index) for i in clip] for clip in verdict.indices]})
         if prepared is not None and verdict.indices:
-            details["artifacts"] = self._write_sheets(prepared, items, verdict.indices[0], action_name)
+            details.artifacts = self._write_sheets(prepared, items, verdict.indices[0], action_name)
         return Score(value=verdict.value, evidence=evidence, failure_mode=verdict.failure_mode, details=details)
 
     def _output_names(self) -> list[str]:

@@ -23,7 +23,14 @@ from typing import Any, ClassVar
 import numpy as np
 
 from taskmon.detectors.frames import FrameContext, needs_frames, replay_trial
-from taskmon.detectors.score import DEFAULT_TARGET_FPR, Calibration, DetectorScore, Score, Threshold
+from taskmon.detectors.score import (
+    DEFAULT_TARGET_FPR,
+    Calibration,
+    DetectorScore,
+    Score,
+    ScoreDetails,
+    Threshold,
+)
 from taskmon.errors import ModelFileError
 from taskmon.features.cache import FeatureCache
 from taskmon.observation import ActionState
@@ -38,7 +45,7 @@ from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
 
 __all__ = ["CONFIG_FILE", "DEFAULT_TARGET_FPR", "FORMAT", "FORMAT_VERSION", "Calibration", "Detector",
-           "DetectorScore", "FrameContext", "ProgressCallback", "Score", "Threshold", "read_detector_meta",
+           "DetectorScore", "FrameContext", "ProgressCallback", "Score", "ScoreDetails", "Threshold", "read_detector_meta",
            "read_tensors", "replay"]
 
 FORMAT = "taskmon-detector"
@@ -95,6 +102,17 @@ class Detector(LearnedState, ABC):
     def default_config(cls) -> dict[str, Any]:
         """Defaults merged under the task YAML's ``config`` for this detector."""
         return {}
+
+    def signature_names(self) -> frozenset[str]:
+        """Names this detector can put on an alarm for its task, which failure-mode ``signatures`` may use.
+
+        Its instance name, plus every violation or check name its scores may
+        carry (:meth:`ScoreDetails.names`). The default is the instance name;
+        a detector that names its checks (the expectations, the motion
+        expectation's regions) lists them, so a signature can be checked
+        against the task before anything runs.
+        """
+        return frozenset({self.instance_name})
 
     # -- learning -------------------------------------------------------------------
     def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:

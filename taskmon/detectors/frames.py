@@ -37,7 +37,7 @@ class FrameContext:
     task: TaskModel
     trial_start: float = 0.0
     #: Folder where a detector may write files for the report (key frames, crops); None offline.
-    #: A detector lists what it wrote in ``Score.details["artifacts"]`` as dicts with the fields of
+    #: A detector lists what it wrote in ``Score.details.artifacts`` as dicts with the fields of
     #: :class:`taskmon.report.model.Artifact`; the monitor copies them into the report.
     artifacts_dir: Path | None = None
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 from taskmon.common import NOMINAL
 from taskmon.detectors.contract import DetectorScore
+from taskmon.detectors.score import ScoreDetails
 from taskmon.monitor.fusion import (
     ActionVerdict,
     Fired,
@@ -90,10 +91,10 @@ class DetectorTally:
             evidence=list(self.evidence), degraded=self.degraded)
 
 
-def _item_sentences(details: dict, names: list[str]) -> list[str] | None:
-    """Sentences of the named expectations from ``details["items"]`` (one per violation), if given."""
-    items = details.get("items")
-    if not isinstance(items, list) or not items:
+def _item_sentences(details: ScoreDetails, names: list[str]) -> list[str] | None:
+    """Sentences of the named expectations from ``details.items`` (one per violation), if given."""
+    items = details.items
+    if not items:
         return None
     wanted = set(names)
     found: list[str] = []

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from taskmon.common import NOMINAL, UNKNOWN_FAILURE, FusionStrategy
+from taskmon.detectors.score import ScoreDetails
 from taskmon.task.model import FailureMode, TaskModel
 
 
@@ -273,12 +274,16 @@ def action_verdict(task: TaskModel, action_name: str | None, start: float, end: 
                          text.strip(), recovery=mode.recovery, identified_by=how)
 
 
-def expectation_names(details: Mapping[str, Any]) -> tuple[str, ...]:
-    """Names of violated expectations a detector put in a score's details.
+def expectation_names(details: ScoreDetails | Mapping[str, Any]) -> tuple[str, ...]:
+    """Names a score's details give for failure-mode signatures: its violations and its deviating check.
 
-    Accepted shapes: ``{"expectation": name}``, ``{"expectations": [names]}``
-    and ``{"violations": [{"expectation": name, ...}, ...]}``.
+    Typed :class:`ScoreDetails` answer directly; a plain dict (from code
+    written against the old untyped details) may have the shapes
+    ``{"expectation": name}``, ``{"expectations": [names]}`` and
+    ``{"violations": [{"expectation": name, ...}, ...]}``.
     """
+    if isinstance(details, ScoreDetails):
+        return details.names()
     names: list[str] = []
     single = details.get("expectation")
     if isinstance(single, str):

@@ -333,14 +333,14 @@ class Monitor:
         if not isinstance(raw, (Score, int, float)):
             self._degrade(run, f"{what}() returned {type(raw).__name__}, expected a Score")
             return None
-        if isinstance(raw, Score) and raw.details.get("artifacts"):
-            self._collect_artifacts(run, raw.details["artifacts"])
+        if isinstance(raw, Score) and raw.details.artifacts:
+            self._collect_artifacts(run, raw.details.artifacts)
         return self._guarded(run, what, run.detector.calibrated, raw, action_id)
 
     def _predicted_human_actions(self) -> list[Segment]:
         """What the person did, frame by frame, when a detector predicted it (segmentation nets)."""
         for name, score in self._trial_scores.items():
-            segments = score.details.get("human_actions")
+            segments = score.details.human_actions
             if segments:
                 try:
                     return [Segment.model_validate(s) for s in segments]
