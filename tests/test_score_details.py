@@ -42,7 +42,6 @@ def test_a_malformed_known_key_lands_in_extras_not_in_a_field() -> None:
 
 def test_detectors_list_the_names_a_signature_may_use() -> None:
     from taskmon_plugins.expectations.detector import ExpectationDetector
-
     from taskmon_plugins.motion.motion_expectation import MotionExpectationDetector
 
     task = load_task("bookshelf_place")
