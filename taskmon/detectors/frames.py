@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from taskmon.features.cache import FeatureCache
+from taskmon.features.store import trial_key
 from taskmon.observation import ActionState, ActionTracker, Observation, observations_from_trial
 from taskmon.task.model import TaskModel
 from taskmon.tracking.timeline import tracker_for
@@ -72,9 +73,13 @@ class FrameLoop:
         self.artifacts_dir = artifacts_dir
         self.trial_start: float | None = None
 
-    def reset(self) -> None:
-        """A new trial starts: forget the features' history, the tracker's state and the start time."""
-        self.cache.reset()
+    def reset(self, trial_key: str | None = None) -> None:
+        """A new trial starts: forget the features' history, the tracker's state and the start time.
+
+        ``trial_key`` names a recorded trial, so that its feature values can be
+        shared with other passes over it (inside a ``shared_features`` block).
+        """
+        self.cache.reset(trial_key)
         reset = getattr(self.tracker, "reset", None)
         if callable(reset):
             reset()
@@ -97,6 +102,10 @@ class FrameLoop:
     def end_frame(self) -> None:
         self.cache.end_frame()
 
+    def finish(self, n_frames: int | None = None) -> None:
+        """The pass over a recorded trial ended after ``n_frames`` frames (keeps shared feature values)."""
+        self.cache.finish_trial(n_frames)
+
 
 def needs_frames(detectors: Iterable[object]) -> bool:
     """Decode video only when some detector looks at frames or at image features."""
@@ -118,9 +127,12 @@ def replay_trial(task: TaskModel, trial: Trial, *, features: Iterable[str] = (),
     """
     loop = FrameLoop(task, cache if cache is not None else FeatureCache(task, list(features)),
                      tracker if tracker is not None else tracker_for(task, trial, expected_durations))
-    loop.reset()
+    # frames or not are part of the key: a feature computed without video must not serve a pass with it
+    loop.reset(f"{trial_key(trial)}|{'frames' if with_frames else 'no-frames'}" if loop.cache.store is not None
+               else None)
     if on_start is not None:
         on_start()
     for observation in observations_from_trial(trial, with_frames=with_frames):
         yield loop.step(observation)
         loop.end_frame()
+    loop.finish(trial.n_frames)

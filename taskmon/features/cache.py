@@ -21,6 +21,7 @@ from importlib.metadata import entry_points
 from typing import Any, ClassVar
 
 from taskmon.errors import PluginError
+from taskmon.features.store import FeatureStore, active_store, feature_key
 from taskmon.observation import Observation
 from taskmon.task.model import TaskModel
 
@@ -67,7 +68,7 @@ class FeatureCache:
     """Computes each needed feature at most once per frame."""
 
     def __init__(self, task: TaskModel, needed: Iterable[str] = (),
-                 classes: Mapping[str, type[Feature]] | None = None) -> None:
+                 classes: Mapping[str, type[Feature]] | None = None, store: FeatureStore | None = None) -> None:
         self.task = task
         self._classes = dict(classes) if classes is not None else None
         self._features: dict[str, Feature] = {}
@@ -75,6 +76,12 @@ class FeatureCache:
         self._observation: Observation | None = None
         self.compute_counts: dict[str, int] = {}
         self.compute_seconds: dict[str, float] = {}
+        #: Values kept between passes over a recorded trial (:mod:`taskmon.features.store`): the one given,
+        #: else the active :func:`~taskmon.features.store.shared_features` block's, else none.
+        self.store = store if store is not None else active_store()
+        self._trial_key: str | None = None
+        self._stored: dict[str, dict[int, Any] | None] = {}  # per feature: served values of this trial
+        self._recorded: dict[str, dict[int, Any]] = {}  # per feature: values computed in this pass
         for name in needed:
             self._instance(name)
 
@@ -97,11 +104,38 @@ class FeatureCache:
     def names(self) -> list[str]:
         return list(self._features)
 
-    def reset(self) -> None:
+    def reset(self, trial_key: str | None = None) -> None:
+        """A new trial starts. ``trial_key`` (:func:`~taskmon.features.store.trial_key`) names a recorded
+        trial whose feature values may be shared with other passes through the store; None for a stream."""
+        self.finish_trial()
         for feature in self._features.values():
             feature.reset()
         self._values.clear()
         self._observation = None
+        self._trial_key = trial_key if self.store is not None else None
+        self._stored.clear()
+        self._recorded.clear()
+
+    def finish_trial(self, n_frames: int | None = None) -> None:
+        """The pass over the trial ended: keep what it computed in the store (complete when every frame was)."""
+        if self.store is None or self._trial_key is None:
+            return
+        for name, values in self._recorded.items():
+            feature = self._features.get(name)
+            if feature is None or not values:
+                continue
+            complete = n_frames is not None and len(values) == n_frames and set(values) == set(range(n_frames))
+            self.store.put((self._trial_key, feature_key(feature)), values, complete)
+        self._recorded.clear()
+
+    def _served(self, name: str) -> dict[int, Any] | None:
+        """Stored values of feature ``name`` for this trial, looked up once per trial."""
+        if self.store is None or self._trial_key is None:
+            return None
+        if name not in self._stored:
+            feature = self._instance(name)
+            self._stored[name] = self.store.lookup((self._trial_key, feature_key(feature)), feature.stateful)
+        return self._stored[name]
 
     def begin_frame(self, observation: Observation) -> None:
         self._values.clear()
@@ -114,11 +148,19 @@ class FeatureCache:
         if self._observation is None:
             raise RuntimeError("FeatureCache.get called outside a frame (call begin_frame first)")
         feature = self._instance(name)
+        index = int(self._observation.index)
+        served = self._served(name)
+        if served is not None and index in served:
+            self.store.hits += 1  # type: ignore[union-attr]
+            self._values[name] = served[index]
+            return served[index]
         start = time.perf_counter()
         value = feature.compute(self._observation, self)
         self.compute_seconds[name] = self.compute_seconds.get(name, 0.0) + time.perf_counter() - start
         self.compute_counts[name] = self.compute_counts.get(name, 0) + 1
         self._values[name] = value
+        if self._trial_key is not None:
+            self._recorded.setdefault(name, {})[index] = value
         return value
 
     def has(self, name: str) -> bool:
@@ -127,7 +169,7 @@ class FeatureCache:
     def end_frame(self) -> None:
         """Feed stateful features that nobody asked for this frame, so their history stays right."""
         for name, feature in list(self._features.items()):
-            if feature.stateful and name not in self._values:
+            if feature.stateful and name not in self._values and self._served(name) is None:
                 try:
                     self.get(name)
                 except Exception:  # noqa: BLE001 - failures surface when a detector asks
