@@ -39,12 +39,15 @@ class Verdict(_StrEnum):
     """Verdicts that are not a failure mode of the task.
 
     An action's or trial's verdict is ``nominal``, ``unknown_failure`` (it
-    failed in a way none of the task's failure modes describes), or the name
-    of one of the task's failure modes (a plain string).
+    failed in a way none of the task's failure modes describes),
+    ``unmonitored`` (too few of its frames were scored to say; never read it
+    as nominal), or the name of one of the task's failure modes (a plain
+    string).
     """
 
     NOMINAL = "nominal"
     UNKNOWN_FAILURE = "unknown_failure"
+    UNMONITORED = "unmonitored"
 
 
 class FusionStrategy(_StrEnum):
@@ -60,5 +63,9 @@ class FusionStrategy(_StrEnum):
 #: Convenience aliases for the two non-failure verdicts.
 NOMINAL = Verdict.NOMINAL.value
 UNKNOWN_FAILURE = Verdict.UNKNOWN_FAILURE.value
+UNMONITORED = Verdict.UNMONITORED.value
+#: An action (or trial) with fewer of its frames scored than this fraction, and no end-of-action verdict, is
+#: ``unmonitored``: the monitor cannot say it ran as expected.
+MONITORED_FRACTION = 0.5
 
-__all__ = ["NOMINAL", "UNKNOWN_FAILURE", "FusionStrategy", "Level", "Verdict"]
+__all__ = ["MONITORED_FRACTION", "NOMINAL", "UNKNOWN_FAILURE", "UNMONITORED", "FusionStrategy", "Level", "Verdict"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from taskmon.common import NOMINAL
+from taskmon.common import MONITORED_FRACTION, NOMINAL, UNMONITORED
 from taskmon.detectors.contract import DetectorScore
 from taskmon.detectors.score import ScoreDetails
 from taskmon.monitor.fusion import (
@@ -121,6 +121,8 @@ class ActionTally:
         self.fused_peak = float("nan")
         self.frames = 0
         self.stale_frames = 0
+        self.scored_frames = 0  # frames where at least one detector had an opinion
+        self.end_scored = False  # some detector gave an end-of-action verdict
         self.confidence_total = 0.0
         self.confidence_count = 0
         self._verdict: ActionVerdict | None = None
@@ -141,6 +143,7 @@ class ActionTally:
             self.confidence_total += state.confidence
             self.confidence_count += 1
         if math.isfinite(fused):
+            self.scored_frames += 1
             self.fused_peak = fused if not math.isfinite(self.fused_peak) else max(self.fused_peak, fused)
         for name, score in scores.items():
             tally = self.detectors.get(name)
@@ -158,6 +161,7 @@ class ActionTally:
             if tally is not None:
                 tally.add(self.end, self.end_frame, score)
         if math.isfinite(fused):
+            self.end_scored = True
             self.fused_peak = fused if not math.isfinite(self.fused_peak) else max(self.fused_peak, fused)
             if fused >= 1.0 and not self.persistence.confirmed:
                 self.end_alarm = True
@@ -188,15 +192,25 @@ class ActionTally:
         return self._verdict
 
     @property
+    def monitored(self) -> bool:
+        """Enough of the action was scored to call it nominal (or an end-of-action verdict was given)."""
+        return self.end_scored or (self.frames > 0 and self.scored_frames >= MONITORED_FRACTION * self.frames)
+
+    @property
     def current_verdict(self) -> str:
         return self.verdict().verdict if self.failed else NOMINAL
 
     def report(self) -> ActionReport:
         self._verdict = None  # final: use all the evidence
         verdict = self.verdict()
+        if not verdict.failed and not self.monitored:
+            verdict = ActionVerdict(
+                UNMONITORED, 0.0, None, (),
+                f"'{self.name}' was not monitored: {self.scored_frames} of its {self.frames} frames were scored "
+                f"({self.stale_frames} stale); taskmon cannot say it ran as expected. See the report's health.")
         onset, onset_frame = self.onset
         key_frames = sorted({self.start_frame, self.end_frame} | ({onset_frame} if onset_frame is not None else set()))
-        level = "error" if verdict.failed else (
+        level = "stale" if verdict.verdict == UNMONITORED else "error" if verdict.failed else (
             "stale" if self.frames and self.stale_frames == self.frames else
             "warn" if any(t.fired for t in self.detectors.values()) else "ok")
         predicted = None

@@ -31,7 +31,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from taskmon.common import NOMINAL, UNKNOWN_FAILURE, FusionStrategy
+from taskmon.common import NOMINAL, UNKNOWN_FAILURE, UNMONITORED, FusionStrategy
 from taskmon.detectors.score import ScoreDetails
 from taskmon.task.model import FailureMode, TaskModel
 
@@ -169,7 +169,7 @@ class ActionVerdict:
 
     @property
     def failed(self) -> bool:
-        return self.verdict != NOMINAL
+        return self.verdict not in (NOMINAL, UNMONITORED)
 
 
 def modes_in_action(task: TaskModel, action_name: str | None) -> list[FailureMode]:

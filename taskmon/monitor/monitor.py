@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from taskmon.common import NOMINAL, UNKNOWN_FAILURE, Level
+from taskmon.common import MONITORED_FRACTION, NOMINAL, UNKNOWN_FAILURE, UNMONITORED, Level
 from taskmon.detectors.contract import Detector, DetectorScore, FrameContext, Score
 from taskmon.detectors.frames import FrameLoop
 from taskmon.errors import PluginError
@@ -43,11 +43,13 @@ from taskmon.monitor.fusion import (
     fuse,
 )
 from taskmon.monitor.history import ScoreHistory
+from taskmon.monitor.watchdog import Busy, CallRunner, Stalled
 from taskmon.observation import ActionState, ActionTracker, Observation
 from taskmon.report.model import (
     ActionReport,
     Artifact,
     DetectorEvidence,
+    DetectorStall,
     MonitorHealth,
     Report,
     Segment,
@@ -73,6 +75,12 @@ WARN_FRACTION = 0.8  # a fused score this close to the threshold is a warning
 DEFAULT_MAX_DETECTOR_MS = 1000.0
 #: Default age in seconds past which a sensor reading makes the frame stale.
 DEFAULT_STALE_AFTER_S = 0.5
+#: Default wait in milliseconds after which a detector call that has not returned is cut off.
+DEFAULT_STALL_AFTER_MS = 5000.0
+#: Stalls after which a detector is isolated for the rest of the trial.
+DEFAULT_MAX_STALLS = 3
+#: Stall records kept in the report's health.
+MAX_STALL_RECORDS = 50
 
 
 @dataclass
@@ -103,7 +111,10 @@ class _DetectorRun:
 
     detector: Detector
     modalities: tuple[str, ...]
+    runner: CallRunner
     scored: int = 0
+    stalls: int = 0
+    busy_frames: int = 0
     seconds: float = 0.0
     over_budget: int = 0
     consecutive_over: int = 0
@@ -130,6 +141,13 @@ class Monitor:
     it the oldest nominal ones are dropped (counted in the health warnings),
     failed ones are kept first. ``timer`` measures detector run time
     (``time.perf_counter``; injectable for tests).
+
+    ``stall_after_ms``: a detector call that has not returned after this
+    long is cut off (:mod:`taskmon.monitor.watchdog`): the frame is scored
+    without it, the stall is recorded in the report's health, and after
+    ``max_stalls`` stalls the detector is isolated (None: calls run inline,
+    no watchdog). Observations with a non-finite time are rejected and
+    counted; time going backwards makes the frame stale.
     """
 
     def __init__(self, task: TaskModel, detectors: Sequence[Detector], tracker: ActionTracker | None = None, *,
@@ -138,7 +156,9 @@ class Monitor:
                  max_actions: int = 5000,
                  fusion: FusionConfig | None = None, feature_classes: dict[str, type[Feature]] | None = None,
                  timer: Callable[[], float] = _time.perf_counter,
-                 artifacts_dir: str | Path | None = None) -> None:
+                 artifacts_dir: str | Path | None = None,
+                 stall_after_ms: float | None = DEFAULT_STALL_AFTER_MS,
+                 max_stalls: int = DEFAULT_MAX_STALLS) -> None:
         names = [d.instance_name for d in detectors]
         duplicates = sorted({n for n in names if names.count(n) > 1})
         if duplicates:
@@ -153,6 +173,9 @@ class Monitor:
         self.stale_after_s = float(stale_after_s)
         self.fusion = fusion or FusionConfig.from_task(task, self.detectors)
         self.timer = timer
+        self.stall_after_s = None if not stall_after_ms else float(stall_after_ms) / 1000.0
+        self.max_stalls = max(int(max_stalls), 1)
+        self._runs: dict[str, _DetectorRun] = {}
         self.artifacts_dir = Path(artifacts_dir) if artifacts_dir is not None else None
         needed = list(dict.fromkeys(f for d in self.detectors for f in getattr(d, "features", ())))
         self.cache = FeatureCache(task, needed, classes=feature_classes)
@@ -166,7 +189,11 @@ class Monitor:
         """Start a new trial: forget every per-trial state (detectors, features, tracker)."""
         if trial_name is not None:
             self.trial_name = trial_name
-        self._runs = {d.instance_name: _DetectorRun(d, tuple(getattr(d, "modalities", ()))) for d in self.detectors}
+        for run in self._runs.values():
+            run.runner.close()
+        self._runs = {d.instance_name: _DetectorRun(d, tuple(getattr(d, "modalities", ())),
+                                                    CallRunner(d.instance_name, self.stall_after_s))
+                      for d in self.detectors}
         self._types = {d.instance_name: d.name for d in self.detectors}
         for run in self._runs.values():
             self._guarded(run, "reset", run.detector.reset)
@@ -188,7 +215,19 @@ class Monitor:
         self._trial_evidence: list[DetectorEvidence] = []
         self._trial_scores: dict[str, DetectorScore] = {}
         self._artifacts: list[Artifact] = []
+        self._stalls: list[DetectorStall] = []
+        self._rejected = 0
+        self._errors = 0
+        self._scored_frames = 0
+        self._objects_seen: set[str] = set()
+        self._object_boxes_seen = False
+        self._last_action: ActionState | None = None
         self._finished = False
+
+    def record_error(self, message: str) -> None:
+        """A tick that could not be monitored (the caller failed around the monitor): counted in health."""
+        self._errors += 1
+        self._warn(f"monitoring error: {message}")
 
     @property
     def degraded(self) -> dict[str, str]:
@@ -206,13 +245,22 @@ class Monitor:
         if self._finished:
             raise RuntimeError("Monitor.step after finish(): call reset() to monitor a new trial")
         began = self.timer()
-        t = float(observation.time)
+        try:
+            t = float(observation.time)
+        except (TypeError, ValueError):
+            t = math.nan
+        if not math.isfinite(t):
+            return self._rejected_frame(observation)
         # a live source may not number its observations: then the monitor counts them
         index = int(observation.index) if observation.index or self._frames == 0 else self._frames
-        if self._last_time is not None and t < self._last_time:
+        backwards = self._last_time is not None and t < self._last_time
+        if backwards:
             self._backwards += 1
         self._last_time = t
         self._frames += 1
+        if observation.object_boxes:
+            self._object_boxes_seen = True
+            self._objects_seen.update(observation.object_boxes)
         bad_streams = self._count_nan(observation)
         action = self.frames.track(observation)
         key = (action.id, action.index_in_trial, action.start_time) if action.known else None
@@ -248,6 +296,9 @@ class Monitor:
 
         fused = fuse({n: s.normalised for n, s in scores.items()}, self.fusion)
         alarm = math.isfinite(fused) and fused >= 1.0
+        self._scored_frames += int(math.isfinite(fused))
+        if backwards:
+            stale_inputs.add("clock")
         stale = bool(stale_inputs)
         self._stale_frames += int(stale)
         tally = self._current
@@ -269,9 +320,36 @@ class Monitor:
             decided = tally.verdict()
             verdict, explanation, onset = decided.verdict, decided.explanation, decided.onset
         self._step_seconds += self.timer() - began
+        self._last_action = action
         return FrameVerdict(time=t, index=index, action=action, level=level, fused=fused, scores=scores,
                             verdict=verdict, alarm=alarm, onset=onset, explanation=explanation,
                             stale_inputs=tuple(sorted(stale_inputs)), degraded=tuple(self.degraded))
+
+    def _rejected_frame(self, observation: Observation) -> FrameVerdict:
+        """An observation with a non-finite time: not monitored, counted, answered as a stale frame."""
+        self._rejected += 1
+        action = self._last_action or ActionState(id=None, name=None, start_time=math.nan, elapsed=0.0)
+        tally = self._current
+        verdict, explanation, onset = NOMINAL, None, None
+        if tally is not None and tally.failed:
+            decided = tally.verdict()
+            verdict, explanation, onset = decided.verdict, decided.explanation, decided.onset
+        return FrameVerdict(time=math.nan, index=int(getattr(observation, "index", 0) or 0), action=action,
+                            level=Level.STALE, fused=math.nan, scores={}, verdict=verdict, onset=onset,
+                            explanation=explanation, stale_inputs=("clock",), degraded=tuple(self.degraded))
+
+    def _stalled(self, run: _DetectorRun, what: str, context: FrameContext | None, error: Stalled) -> None:
+        if isinstance(error, Busy):
+            return
+        run.stalls += 1
+        if len(self._stalls) < MAX_STALL_RECORDS:
+            self._stalls.append(DetectorStall(
+                detector=run.detector.instance_name, frame=context.index if context is not None else -1,
+                time=context.time if context is not None else None, waited_s=float(self.stall_after_s or 0.0),
+                call=what))
+        if run.stalls >= self.max_stalls:
+            where = f" (last at frame {context.index}, t = {context.time:.2f} s)" if context is not None else ""
+            self._degrade(run, f"stalled: {run.stalls} calls cut off after {self.stall_after_s:g} s each{where}")
 
     def _feature_seconds(self) -> float:
         return sum(self.cache.compute_seconds.values()) if self.cache.compute_seconds else 0.0
@@ -280,9 +358,18 @@ class Monitor:
         features_before = self._feature_seconds()
         start = self.timer()
         try:
-            score = run.detector.score(context)
+            score = run.runner(run.detector.score, context)
             if score is not None and not isinstance(score, DetectorScore):
                 raise TypeError(f"score() returned {type(score).__name__}, expected DetectorScore or None")
+        except Busy:  # the call cut off earlier still runs: skip this frame, isolate it if it never comes back
+            run.busy_frames += 1
+            if run.busy_frames >= self.slow_frames:
+                self._degrade(run, f"stalled: a call cut off after {self.stall_after_s:g} s had still not returned "
+                                   f"{run.busy_frames} frames later (frame {context.index}, t = {context.time:.2f} s)")
+            return None
+        except Stalled as exc:  # cut off: this frame is scored without it
+            self._stalled(run, "score", context, exc)
+            return None
         except Exception as exc:  # noqa: BLE001 - isolate the plugin, keep monitoring
             self._degrade(run, f"raised {type(exc).__name__}: {exc} at frame {context.index} "
                                f"(t = {context.time:.2f} s)")
@@ -293,6 +380,7 @@ class Monitor:
         if self.timer is _time.perf_counter:  # the cache times features with perf_counter too
             elapsed = max(elapsed - (self._feature_seconds() - features_before), 0.0)
         run.calls += 1
+        run.busy_frames = 0
         run.seconds += elapsed
         if score is not None:
             run.scored += 1
@@ -320,7 +408,11 @@ class Monitor:
         if run.degraded:
             return None
         try:
-            return call(*args)
+            return run.runner(call, *args)
+        except Stalled as exc:
+            context = next((a for a in args if isinstance(a, FrameContext)), None)
+            self._stalled(run, what, context, exc)
+            return None
         except Exception as exc:  # noqa: BLE001
             self._degrade(run, f"{what}() raised {type(exc).__name__}: {exc}")
             return None
@@ -336,6 +428,23 @@ class Monitor:
         if isinstance(raw, Score) and raw.details.artifacts:
             self._collect_artifacts(run, raw.details.artifacts)
         return self._guarded(run, what, run.detector.calibrated, raw, action_id)
+
+    def _absent_objects(self) -> list[str]:
+        """One line per object a region of interest names that no observation of this trial had a box for."""
+        named: dict[str, list[str]] = {}
+        for action in self.task.actions:
+            for roi in action.rois:
+                for name in getattr(roi, "objects", None) or ():
+                    named.setdefault(name, []).append(f"{action.name}.{roi.name}")
+        missing = {name: where for name, where in named.items() if name not in self._objects_seen}
+        if not missing or not self._frames:
+            return []
+        if not self._object_boxes_seen:
+            return [f"the trial has no object boxes: the regions of interest that follow objects "
+                    f"({', '.join(sorted(missing))}) could not be placed"]
+        return [f"object '{name}' (regions {', '.join(dict.fromkeys(where))}) has no box on any frame of this "
+                f"trial: check the object name against the trial's object_boxes.json"
+                for name, where in sorted(missing.items())]
 
     def _predicted_human_actions(self) -> list[Segment]:
         """What the person did, frame by frame, when a detector predicted it (segmentation nets)."""
@@ -465,7 +574,8 @@ class Monitor:
         for name, reason in self.degraded.items():
             trial_evidence.append(DetectorEvidence(detector=name, type=self._types[name], fired=False,
                                                    max_score=None, evidence=[reason], degraded=True))
-        failed = [a for a in self._actions if a.verdict != NOMINAL]
+        failed = [a for a in self._actions if a.verdict not in (NOMINAL, UNMONITORED)]
+        unmonitored = [a for a in self._actions if a.verdict == UNMONITORED]
         verdict, failed_action, onset = NOMINAL, None, None
         if failed:
             first = min(failed, key=lambda a: a.onset if a.onset is not None else a.end)
@@ -483,16 +593,32 @@ class Monitor:
             words = " ".join(s.evidence for s in alarms if s.evidence)
             summary = (f"Failed: {verdict}, from the trial-level verdict of {', '.join(s.detector for s in alarms)}. "
                        f"{words}" + (f" Recovery: {mode.recovery}" if mode is not None and mode.recovery else ""))
+        elif unmonitored or (not self._actions and not self._trial_scores
+                             and self._scored_frames < MONITORED_FRACTION * max(self._frames, 1)):
+            verdict, confidence = UNMONITORED, 0.0
+            if not self._frames:
+                why = (f"no observation was monitored ({self._errors} monitoring errors, {self._rejected} "
+                       f"observations rejected)")
+            elif unmonitored:
+                why = (f"{len(unmonitored)} of {len(self._actions)} actions were not monitored "
+                       f"({', '.join(dict.fromkeys(a.name for a in unmonitored))})")
+            else:
+                why = f"only {self._scored_frames} of {self._frames} frames were scored"
+            summary = f"Not monitored: {why}; taskmon cannot say the trial ran as expected. See the health section."
         else:
             confidence = min((a.confidence for a in self._actions), default=0.5)
             summary = (f"All {len(self._actions)} actions ran as expected." if self._actions
                        else "No action was tracked in this trial.")
         warnings = list(self._warnings)
+        warnings.extend(self._absent_objects())
         if self._dropped_actions:
             warnings.append(f"{self._dropped_actions} older action reports were dropped to bound memory "
                             f"(max_actions = {self.max_actions}); nominal ones go first")
         if self._backwards:
-            warnings.append(f"observation time went backwards {self._backwards} times (clock or ordering problem)")
+            warnings.append(f"observation time went backwards {self._backwards} times (clock or ordering problem); "
+                            f"those frames are stale")
+        if self._rejected:
+            warnings.append(f"{self._rejected} observations rejected: their time was not a finite number")
         if self._outside_frames:
             warnings.append(f"{self._outside_frames} frames outside any known action (not in the action list)")
         for modality, count in sorted(self._inputs.missing.items()):
@@ -509,7 +635,9 @@ class Monitor:
             failed_action=failed_action, onset=onset, confidence=round(float(min(max(confidence, 0.0), 1.0)), 4),
             summary=summary.strip(), actions=list(self._actions), trial_evidence=trial_evidence,
             scores=self.history.timeline() if self._frames else None,
-            health=MonitorHealth(frames=self._frames, stale_frames=self._stale_frames, degraded=self.degraded,
+            health=MonitorHealth(frames=self._frames, stale_frames=self._stale_frames,
+                                 scored_frames=self._scored_frames, rejected_observations=self._rejected,
+                                 monitor_errors=self._errors, degraded=self.degraded, stalls=list(self._stalls),
                                  nan_readings=dict(sorted(self._inputs.nan.items())), warnings=warnings),
             timings=timings, artifacts=list(self._artifacts),
             predicted_human_actions=self._predicted_human_actions())

@@ -88,12 +88,27 @@ class Segment(ReportModel):
     confidence: float | None = None
 
 
+class DetectorStall(ReportModel):
+    """A detector call the monitor stopped waiting for: the frame was scored without it."""
+
+    detector: str
+    frame: int
+    time: float | None = None
+    waited_s: float = Field(description="How long the monitor waited before moving on.")
+    call: str = Field(default="score", description="Which call stalled: score, action_ended, trial_ended, reset.")
+
+
 class MonitorHealth(ReportModel):
     """How well the monitor itself ran."""
 
     frames: int
     stale_frames: int = 0
+    scored_frames: int = Field(default=0, description="Frames on which at least one detector had an opinion.")
+    rejected_observations: int = Field(default=0, description="Observations refused for a non-finite time.")
+    monitor_errors: int = Field(default=0, description="Errors met around the monitor (by a behaviour-tree "
+                                "guard or a live node) on ticks that were therefore not monitored.")
     degraded: dict[str, str] = Field(default_factory=dict, description="Detector -> why it was isolated.")
+    stalls: list[DetectorStall] = Field(default_factory=list)
     nan_readings: dict[str, int] = Field(default_factory=dict, description="Stream -> frames with NaN readings.")
     warnings: list[str] = Field(default_factory=list)
 

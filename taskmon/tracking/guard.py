@@ -14,9 +14,13 @@ with the latest observation on every tick and returns
 
 The monitor must never break the tree: an observation source or a monitor
 that raises (detectors that raise are already isolated inside the monitor)
-is reported in ``feedback_message`` and counted in ``errors``, and the
-guard returns its nominal status. A monitoring problem is not a robot
-failure; it shows in the report's health instead.
+is reported in ``feedback_message`` and counted in ``errors`` (and in the
+monitor's health, when it has ``record_error``), and the guard returns its
+nominal status: a monitoring problem is not a robot failure. But an
+unmonitored run is never nominal: the report of a trial whose ticks all
+failed says ``unmonitored``, and ``fail_after_errors=N`` makes the guard
+return FAILURE after N consecutive monitoring errors, for trees that must
+not go on blind.
 
 Put the guard *after* the action subtree (last child of the Parallel), so
 that on each tick the action scopes have recorded their events before the
@@ -40,16 +44,20 @@ class MonitorGuard(py_trees.behaviour.Behaviour):
     """Steps the monitor each tick; FAILURE when the current action has failed (see the module docstring)."""
 
     def __init__(self, monitor: Any, observe: ObservationSource, name: str = "monitor guard",
-                 nominal: Status = Status.RUNNING) -> None:
+                 nominal: Status = Status.RUNNING, fail_after_errors: int | None = None) -> None:
         super().__init__(name=name)
         if nominal not in (Status.RUNNING, Status.SUCCESS):
             raise ValueError("MonitorGuard: nominal must be Status.RUNNING or Status.SUCCESS")
+        if fail_after_errors is not None and fail_after_errors < 1:
+            raise ValueError("MonitorGuard: fail_after_errors must be None or at least 1")
         self.monitor = monitor
         self.observe = observe
         self.nominal = nominal
+        self.fail_after_errors = fail_after_errors
         self.last_verdict: Any = None
         self.failure: Any = None  # the FrameVerdict that made the guard fail
         self.errors = 0
+        self.consecutive_errors = 0
 
     def initialise(self) -> None:
         self.failure = None
@@ -63,8 +71,21 @@ class MonitorGuard(py_trees.behaviour.Behaviour):
             verdict = self.monitor.step(observation)
         except Exception as exc:  # noqa: BLE001 - the monitor must never break the robot's tree
             self.errors += 1
-            self.feedback_message = f"monitor unavailable: {type(exc).__name__}: {exc}"
+            self.consecutive_errors += 1
+            message = f"{type(exc).__name__}: {exc}"
+            record = getattr(self.monitor, "record_error", None)
+            if callable(record):
+                try:
+                    record(message)
+                except Exception:  # noqa: BLE001
+                    pass
+            self.feedback_message = f"monitor unavailable: {message}"[:200]
+            if self.fail_after_errors is not None and self.consecutive_errors >= self.fail_after_errors:
+                self.feedback_message = (f"unmonitored: {self.consecutive_errors} monitoring errors in a row "
+                                         f"(last: {message})")[:200]
+                return Status.FAILURE
             return self.nominal
+        self.consecutive_errors = 0
         self.last_verdict = verdict
         action = verdict.action.name if verdict.action is not None and verdict.action.name else "no action"
         if verdict.failed:
