@@ -9,6 +9,7 @@ with its verdict from :mod:`taskmon.monitor.fusion`.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from taskmon.common import MONITORED_FRACTION, NOMINAL, UNMONITORED
@@ -16,13 +17,15 @@ from taskmon.detectors.contract import DetectorScore
 from taskmon.detectors.score import ScoreDetails
 from taskmon.monitor.fusion import (
     ActionVerdict,
+    CheckEvidence,
     Fired,
+    Held,
     Persistence,
     action_verdict,
     expectation_names,
 )
 from taskmon.observation import ActionState
-from taskmon.report.model import ActionReport, DetectorEvidence, PredictedAction
+from taskmon.report.model import ActionReport, DetectorEvidence, ModeCandidate, PredictedAction
 from taskmon.task.model import TaskModel
 
 MAX_EVIDENCE = 5  # sentences kept per detector and action
@@ -45,6 +48,8 @@ class DetectorTally:
     evidence: list[str] = field(default_factory=list)
     expectations: list[str] = field(default_factory=list)
     degraded: bool = False
+    #: name -> [first time, alarming frames, peak normalised score] of each check it named while alarming
+    checks: dict[str, list[float]] = field(default_factory=dict)
 
     def add(self, time: float, index: int, score: DetectorScore) -> None:
         value = score.normalised
@@ -61,6 +66,15 @@ class DetectorTally:
         if score.failure_mode and self.failure_mode is None:
             self.failure_mode = score.failure_mode
         names = expectation_names(score.details)
+        for name in names:
+            stat = self.checks.get(name)
+            if stat is None:
+                if len(self.checks) < MAX_EXPECTATIONS:
+                    self.checks[name] = [time, 1, value if math.isfinite(value) else 1.0]
+            else:
+                stat[1] += 1
+                if math.isfinite(value):
+                    stat[2] = max(stat[2], value)
         new_names = [n for n in names if n not in self.expectations]
         # one sentence per violated expectation: the first frame says it, later frames repeat it
         sentences = _item_sentences(score.details, new_names)
@@ -80,7 +94,8 @@ class DetectorTally:
 
     def as_fired(self) -> Fired:
         return Fired(self.name, float(self.first_alarm if self.first_alarm is not None else math.inf),
-                     self.peak, self.failure_mode, tuple(self.expectations), tuple(self.evidence))
+                     self.peak, self.failure_mode, tuple(self.expectations), tuple(self.evidence),
+                     tuple(CheckEvidence(n, float(s[0]), int(s[1]), float(s[2])) for n, s in self.checks.items()))
 
     def evidence_report(self) -> DetectorEvidence:
         return DetectorEvidence(
@@ -109,8 +124,13 @@ class ActionTally:
     """The running summary of one action, from its first frame to its last."""
 
     def __init__(self, task: TaskModel, state: ActionState, time: float, index: int,
-                 detector_types: dict[str, str], min_duration_s: float) -> None:
+                 detector_types: dict[str, str], min_duration_s: float,
+                 held: Mapping[str, Held] | None = None, reportable: frozenset[str] = frozenset()) -> None:
         self.task = task
+        #: expectations checked and held in earlier actions of the trial (negative evidence for the ranking)
+        self.held = held if held is not None else {}
+        #: check names the running detectors can report (an expectation nobody checks cannot have held)
+        self.reportable = reportable
         self.state = state
         # the tracker's start (a behaviour tree knows when the scope opened, maybe before this frame)
         start = state.start_time if math.isfinite(state.start_time) and state.start_time <= time else time
@@ -188,8 +208,22 @@ class ActionTally:
         if self._verdict is None or (self.failed and not self._verdict.failed):
             fired = [t.as_fired() for t in self.detectors.values() if t.fired]
             self._verdict = action_verdict(self.task, self.state.name, self.start, self.end, failed=self.failed,
-                                           onset=self.onset[0], peak_fused=self.fused_peak, fired=fired)
+                                           onset=self.onset[0], peak_fused=self.fused_peak, fired=fired,
+                                           held={**self._held_so_far(), **self.held})
         return self._verdict
+
+    def _held_so_far(self) -> dict[str, Held]:
+        """This action's ``always`` expectations that a running detector checks and that have not fired."""
+        action = self.task.action_by_id(self.state.id) if self.state.id is not None else None
+        if action is None or not self.scored_frames:
+            return {}
+        violated = self.violated()
+        return {e.name: Held(action=self.name, end=self.end, finished=False) for e in action.expectations
+                if e.when == "always" and e.name in self.reportable and e.name not in violated}
+
+    def violated(self) -> set[str]:
+        """Every check name a detector reported while alarming in this action."""
+        return {name for tally in self.detectors.values() for name in tally.checks}
 
     @property
     def monitored(self) -> bool:
@@ -223,4 +257,6 @@ class ActionTally:
             onset=onset, onset_frame=onset_frame, confidence=round(verdict.confidence, 4),
             explanation=verdict.explanation, recovery=verdict.recovery, contributing=list(verdict.contributing),
             detectors=[t.evidence_report() for t in self.detectors.values()], predicted=predicted,
-            key_frames=key_frames)
+            key_frames=key_frames,
+            candidates=[ModeCandidate(name=c.mode.name, score=c.score, reason=c.reason) for c in verdict.candidates]
+            if verdict.failed else [])

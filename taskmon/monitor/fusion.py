@@ -33,6 +33,14 @@ from typing import Any
 
 from taskmon.common import NOMINAL, UNKNOWN_FAILURE, UNMONITORED, FusionStrategy
 from taskmon.detectors.score import ScoreDetails
+from taskmon.monitor.identification import (
+    Candidate,
+    CheckEvidence,
+    Held,
+    rank_failure_modes,
+    top_mode,
+    why_not,
+)
 from taskmon.task.model import FailureMode, TaskModel
 
 
@@ -153,6 +161,8 @@ class Fired:
     failure_mode: str | None = None
     expectations: tuple[str, ...] = ()
     evidence: tuple[str, ...] = ()
+    #: Per named check: when it first fired, on how many alarming frames, how strongly (for the ranking).
+    checks: tuple[CheckEvidence, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -166,6 +176,7 @@ class ActionVerdict:
     explanation: str
     recovery: str | None = None
     identified_by: str = ""  # "hint", "signature", "only mode", "" (nominal or unknown)
+    candidates: tuple[Candidate, ...] = ()  # every mode possible in the action, best first
 
     @property
     def failed(self) -> bool:
@@ -180,38 +191,25 @@ def modes_in_action(task: TaskModel, action_name: str | None) -> list[FailureMod
 
 
 def choose_failure_mode(task: TaskModel, action_name: str | None, fired: Sequence[Fired],
-                        allowed: Sequence[FailureMode] | None = None) -> tuple[FailureMode | None, str]:
-    """The failure mode the alarms point to, and how it was identified.
+                        allowed: Sequence[FailureMode] | None = None,
+                        held: Mapping[str, Held] | None = None) -> tuple[FailureMode | None, str]:
+    """The failure mode the alarms point to, and how it was identified (the top of :func:`rank_modes`).
 
-    1. a detector's own hint naming a mode allowed in this action (earliest alarm first);
-    2. the allowed mode whose signatures match the most fired detectors or violated
-       expectations (ties: earliest matching alarm, then YAML order);
-    3. the only allowed mode, when there is exactly one;
-    otherwise None (an unknown failure). ``allowed`` overrides the modes of the action
-    (a trial-level verdict considers every mode of the task).
+    A detector's own hint naming a mode allowed in this action wins; else the
+    mode with the most specific, most frequent fired signatures
+    (:mod:`taskmon.monitor.identification`); else the only allowed mode;
+    otherwise None (an unknown failure). ``allowed`` overrides the modes of
+    the action (a trial-level verdict considers every mode of the task).
     """
+    return top_mode(rank_modes(task, action_name, fired, allowed, held))
+
+
+def rank_modes(task: TaskModel, action_name: str | None, fired: Sequence[Fired],
+               allowed: Sequence[FailureMode] | None = None,
+               held: Mapping[str, Held] | None = None) -> list[Candidate]:
+    """Every failure mode possible in the action, ranked on the evidence, best first."""
     allowed = modes_in_action(task, action_name) if allowed is None else list(allowed)
-    by_name = {mode.name: mode for mode in allowed}
-    ordered = sorted(fired, key=lambda f: f.first_alarm)
-    for item in ordered:
-        if item.failure_mode in by_name:
-            return by_name[item.failure_mode], "hint"
-    best: tuple[int, float, int] | None = None
-    best_mode: FailureMode | None = None
-    for order, mode in enumerate(allowed):
-        signatures = set(mode.signatures)
-        matches = [f for f in ordered if f.detector in signatures or signatures.intersection(f.expectations)]
-        count = sum(int(f.detector in signatures) + len(signatures.intersection(f.expectations)) for f in matches)
-        if not matches:
-            continue
-        key = (-count, matches[0].first_alarm, order)
-        if best is None or key < best:
-            best, best_mode = key, mode
-    if best_mode is not None:
-        return best_mode, "signature"
-    if len(allowed) == 1:
-        return allowed[0], "only mode"
-    return None, ""
+    return rank_failure_modes(allowed, sorted(fired, key=lambda f: f.first_alarm), held)
 
 
 def _seconds(value: float) -> str:
@@ -237,7 +235,7 @@ def nominal_confidence(peak_fused: float) -> float:
 
 def action_verdict(task: TaskModel, action_name: str | None, start: float, end: float, *,
                    failed: bool, onset: float | None, peak_fused: float,
-                   fired: Sequence[Fired]) -> ActionVerdict:
+                   fired: Sequence[Fired], held: Mapping[str, Held] | None = None) -> ActionVerdict:
     """The verdict on one action from its fused alarm and the detectors that fired."""
     label = action_name or "an unknown action"
     if not failed:
@@ -248,7 +246,8 @@ def action_verdict(task: TaskModel, action_name: str | None, start: float, end: 
         return ActionVerdict(NOMINAL, nominal_confidence(peak_fused), None, (),
                              f"'{label}' ran as expected: the highest fused score was {peak} "
                              f"of the alarm threshold{note}.")
-    mode, how = choose_failure_mode(task, action_name, fired)
+    ranked = rank_modes(task, action_name, fired, held=held)
+    mode, how = top_mode(ranked)
     contributing = tuple(dict.fromkeys(f.detector for f in sorted(fired, key=lambda f: f.first_alarm)))
     when = "" if onset is None else f" First sign at {_seconds(onset)} ({_seconds(max(onset - start, 0.0))} " \
                                    f"into the action)."
@@ -263,15 +262,18 @@ def action_verdict(task: TaskModel, action_name: str | None, start: float, end: 
         text = (f"Something went wrong during '{label}' that none of the task's failure modes "
                 f"describes{possible}.{when}{who} {words}").strip()
         return ActionVerdict(UNKNOWN_FAILURE, failure_confidence(peak_fused, len(contributing), ""), onset,
-                             contributing, text)
+                             contributing, text, candidates=tuple(ranked))
     description = mode.description.rstrip(".")
     text = f"{mode.name.replace('_', ' ').capitalize()} during '{label}': {description}.{when}{who}"
     if words:
         text += f" {words}"
+    runner_ups = why_not(ranked)
+    if runner_ups:
+        text += " " + " ".join(line[0].upper() + line[1:] + "." for line in runner_ups)
     if mode.recovery:
         text += f" Recovery: {mode.recovery}"
     return ActionVerdict(mode.name, failure_confidence(peak_fused, len(contributing), how), onset, contributing,
-                         text.strip(), recovery=mode.recovery, identified_by=how)
+                         text.strip(), recovery=mode.recovery, identified_by=how, candidates=tuple(ranked))
 
 
 def expectation_names(details: ScoreDetails | Mapping[str, Any]) -> tuple[str, ...]:

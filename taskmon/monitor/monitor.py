@@ -43,6 +43,7 @@ from taskmon.monitor.fusion import (
     fuse,
 )
 from taskmon.monitor.history import ScoreHistory
+from taskmon.monitor.identification import Held
 from taskmon.monitor.watchdog import Busy, CallRunner, Stalled
 from taskmon.observation import ActionState, ActionTracker, Observation
 from taskmon.report.model import (
@@ -222,6 +223,13 @@ class Monitor:
         self._objects_seen: set[str] = set()
         self._object_boxes_seen = False
         self._last_action: ActionState | None = None
+        self._held: dict[str, Held] = {}  # expectations checked and held in finished actions
+        self._reportable: dict[str, frozenset[str]] = {}  # per detector: the check names it can report
+        for name, run in self._runs.items():
+            try:
+                self._reportable[name] = frozenset(run.detector.signature_names())
+            except Exception:  # noqa: BLE001 - a plugin's listing must not stop the monitor
+                self._reportable[name] = frozenset({name})
         self._finished = False
 
     def record_error(self, message: str) -> None:
@@ -268,7 +276,10 @@ class Monitor:
             self._end_action()
             self._current_key = key
             if action.known:
-                self._current = ActionTally(self.task, action, t, index, self._types, self.fusion.min_duration_s)
+                active = frozenset(n for name, names in self._reportable.items() if name not in self.degraded
+                                   for n in names)
+                self._current = ActionTally(self.task, action, t, index, self._types, self.fusion.min_duration_s,
+                                            held=self._held, reportable=active)
                 for name in self.degraded:
                     self._current.mark_degraded(name)
         if not action.known:
@@ -429,6 +440,19 @@ class Monitor:
             self._collect_artifacts(run, raw.details.artifacts)
         return self._guarded(run, what, run.detector.calibrated, raw, action_id)
 
+    def _note_held(self, tally: ActionTally, report: ActionReport) -> None:
+        """Remember the finished action's expectations that were checked and held (for the ranking)."""
+        if report.verdict == UNMONITORED or tally.state.id is None:
+            return
+        action = self.task.action_by_id(tally.state.id)
+        if action is None:
+            return
+        active = {n for name, names in self._reportable.items() if name not in self.degraded for n in names}
+        violated = tally.violated()
+        for expectation in action.expectations:
+            if expectation.name in active and expectation.name not in violated:
+                self._held.setdefault(expectation.name, Held(action=report.name, end=report.end))
+
     def _absent_objects(self) -> list[str]:
         """One line per object a region of interest names that no observation of this trial had a box for."""
         named: dict[str, list[str]] = {}
@@ -536,6 +560,7 @@ class Monitor:
         if end_scores:
             tally.add_end_scores(fuse({n: s.normalised for n, s in end_scores.items()}, self.fusion), end_scores)
         report = tally.report()
+        self._note_held(tally, report)
         earlier = next((a for a in self._actions if a.verdict != NOMINAL and a.verdict != UNKNOWN_FAILURE), None)
         if report.verdict == UNKNOWN_FAILURE and earlier is not None:
             report.explanation += (f" This may be a consequence of the earlier {earlier.verdict} during "

@@ -46,6 +46,14 @@ class PredictedAction(ReportModel):
     model: str | None = None
 
 
+class ModeCandidate(ReportModel):
+    """A failure mode the identification weighed for a failed action, best first."""
+
+    name: str
+    score: float = Field(description="Specificity-weighted evidence for it (a detector's own hint adds 10).")
+    reason: str = Field(description="Why it was named, or why not (its signatures that fired, or a check that held).")
+
+
 class ActionReport(ReportModel):
     """The verdict on one executed action (one run of the action in the trial)."""
 
@@ -66,6 +74,8 @@ class ActionReport(ReportModel):
     detectors: list[DetectorEvidence] = Field(default_factory=list)
     predicted: PredictedAction | None = None
     key_frames: list[int] = Field(default_factory=list)
+    candidates: list[ModeCandidate] = Field(default_factory=list, description="For a failed action: every failure "
+                                            "mode possible in it, ranked on the evidence, the named one first.")
 
 
 class ScoreTimeline(ReportModel):
