@@ -47,12 +47,12 @@ def per_action_max(detector: HMMDetector, trial: Trial) -> dict[int, tuple[float
 def import_fixtures(folder: Path) -> tuple[Path, Path, Path]:
     day2 = folder / "day2"
     for bag in sorted((FIXTURES / "nominal").glob("day2_*.bag")):
-        subprocess.run(["taskmon", "import-bag", str(bag), "--mapping", "birl_baxter", "--out",
+        subprocess.run([sys.executable, "-m", "taskmon", "import-bag", str(bag), "--mapping", "birl_baxter", "--out",
                         str(day2 / bag.stem), "--outcome", "0"], check=True, capture_output=True)
     s02, a02 = folder / "day1_S02", folder / "day1_A02"
-    subprocess.run(["taskmon", "import-bag", str(FIXTURES / "nominal" / "day1_S02.bag"), "--mapping", "birl_baxter",
+    subprocess.run([sys.executable, "-m", "taskmon", "import-bag", str(FIXTURES / "nominal" / "day1_S02.bag"), "--mapping", "birl_baxter",
                     "--out", str(s02), "--outcome", "0"], check=True, capture_output=True)
-    subprocess.run(["taskmon", "import-bag", str(FIXTURES / "anomalous" / "day1_A02_collision_on_hand.bag"),
+    subprocess.run([sys.executable, "-m", "taskmon", "import-bag", str(FIXTURES / "anomalous" / "day1_A02_collision_on_hand.bag"),
                     "--mapping", "birl_baxter", "--out", str(a02), "--outcome", "1"], check=True, capture_output=True)
     return day2, s02, a02
 

@@ -29,7 +29,7 @@ TASK = "birl_pick_place"
 
 
 def taskmon(*args: str) -> None:
-    result = subprocess.run(["taskmon", *args], capture_output=True, text=True)
+    result = subprocess.run([sys.executable, "-m", "taskmon", *args], capture_output=True, text=True)
     if result.returncode != 0:
         raise SystemExit(f"taskmon {' '.join(args)} failed:\n{result.stdout}\n{result.stderr}")
 
@@ -116,7 +116,7 @@ def loglik_figure(models: Path, day2: list[Path], s02: Path, a02: Path, path: Pa
     import cv2
 
     from taskmon.detectors.contract import replay
-    from taskmon.monitor.models_dir import load_models
+    from taskmon.pipeline.models import load_models
     from taskmon.task import load_task
     from taskmon.trial.layouts import load_trial
 

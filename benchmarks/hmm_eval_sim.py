@@ -30,7 +30,7 @@ COMPARED = [
 
 
 def run(*args: str) -> str:
-    result = subprocess.run(["taskmon", *args], capture_output=True, text=True)
+    result = subprocess.run([sys.executable, "-m", "taskmon", *args], capture_output=True, text=True)
     if result.returncode != 0:
         raise SystemExit(f"taskmon {' '.join(args)} failed:\n{result.stdout}\n{result.stderr}")
     return result.stdout

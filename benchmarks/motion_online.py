@@ -41,7 +41,7 @@ def load_frames(data: Path | None, n: int):  # type: ignore[no-untyped-def]
 
     if data is None:
         tmp = Path(tempfile.mkdtemp(prefix="motion_online_"))
-        subprocess.run(["taskmon", "simulate", "--task", "bookshelf_place", "--trials", "2", "--seed", "3",
+        subprocess.run([sys.executable, "-m", "taskmon", "simulate", "--task", "bookshelf_place", "--trials", "2", "--seed", "3",
                         "--out", str(tmp), "--workers", "1"], check=True, capture_output=True)
         data = tmp
     trial = load_trial(find_trials(data)[0])

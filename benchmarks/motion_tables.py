@@ -166,15 +166,15 @@ def main() -> int:
     data = args.data or args.out / "data"
     timings = {}
     if not (data / "split.json").exists():
-        timings["simulate_s"] = sh(["taskmon", "simulate", "--task", args.task, "--trials", str(args.trials),
+        timings["simulate_s"] = sh([sys.executable, "-m", "taskmon", "simulate", "--task", args.task, "--trials", str(args.trials),
                                     "--seed", str(args.seed), "--out", str(data)])
     if args.subset:
         data = subset(data, args.out / "subset", *args.subset)
     task_file = write_task(args.task, args.out, args.variants, args.epochs, args.fusion, args.max_pairs)
     models, evaluation = args.out / "models", args.out / "eval"
     if not args.skip_fit:
-        timings["fit_s"] = sh(["taskmon", "fit", "--task", str(task_file), "--trials", str(data), "--out", str(models)])
-        timings["eval_s"] = sh(["taskmon", "eval", "--task", str(task_file), "--trials", str(data), "--models",
+        timings["fit_s"] = sh([sys.executable, "-m", "taskmon", "fit", "--task", str(task_file), "--trials", str(data), "--out", str(models)])
+        timings["eval_s"] = sh([sys.executable, "-m", "taskmon", "eval", "--task", str(task_file), "--trials", str(data), "--models",
                                 str(models), "--out", str(evaluation), "--quiet"])
     npz = np.load(evaluation / "scores.npz")
     labels = npz["labels"].astype(bool)

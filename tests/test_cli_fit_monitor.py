@@ -46,7 +46,7 @@ def test_fit_then_monitor_writes_valid_reports(dataset, capsys):
     assert meta["fit"]["nominal_train_trials"] == 4 and meta["fit"]["calibration_trials"] == 3
     assert meta["fit"]["detectors"]["weight"]["trials"] == 4  # the drop trial is not nominal
     assert meta["fit"]["seconds"]["weight"] >= 0
-    assert meta["fit"]["expected_durations_s"]["2"] == pytest.approx(3.0)
+    assert meta["expected_durations_s"]["2"] == pytest.approx(3.0)
     assert (models / "detectors" / "weight" / "tensors.safetensors").exists()
 
     out = root / "reports"

@@ -69,7 +69,7 @@ def test_eval_refuses_models_of_another_task(dataset, tmp_path, capsys) -> None:
 
 
 def test_per_failure_mode_aucs_pit_each_modes_frames_against_all_normal_frames() -> None:
-    from taskmon.cli.eval import Collected, compute_metrics
+    from taskmon.pipeline.evaluate import Collected, compute_metrics
 
     data = Collected(["d"])
     t = np.arange(4) / 10.0

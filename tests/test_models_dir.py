@@ -12,8 +12,8 @@ from taskmon.detectors import discovery
 from taskmon.detectors.contract import FrameContext
 from taskmon.errors import ModelFileError
 from taskmon.features.cache import FeatureCache
-from taskmon.monitor.models_dir import load_models, prepare_models_dir, read_models_json, write_models
 from taskmon.observation import observations_from_trial
+from taskmon.pipeline.models import load_models, prepare_models_dir, read_models_json, write_models
 from taskmon.tracking.timeline import TimelineTracker
 
 

@@ -10,7 +10,7 @@ the whole run takes a minute or two on a laptop's two cores.
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,8 +20,12 @@ import numpy as np
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
 from taskmon.detectors.discovery import build_detectors
 from taskmon.errors import PluginError, TaskmonError
-from taskmon.monitor.models_dir import load_models, prepare_models_dir, write_models
-from taskmon.task.model import TaskModel
+from taskmon.pipeline.batch import monitor_trials, table_lines
+from taskmon.pipeline.evaluate import observable_modes
+from taskmon.pipeline.fit import fit_task, select_trials
+from taskmon.pipeline.models import MODELS_FILE, load_models, prepare_models_dir
+
+log = logging.getLogger(__name__)
 
 DEFAULT_TASK = "bookshelf_place"
 
@@ -41,16 +45,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--no-video", action="store_true", help="skip the annotated videos (faster)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
-
-
-def observable_modes(task: TaskModel, fitted: Sequence[str] | None = None) -> set[str]:
-    """Failure modes whose signatures name a fitted (default: configured) detector or a task expectation."""
-    specs = [s for s in task.detectors if fitted is None or s.instance_name in fitted]
-    names = {s.instance_name for s in specs}
-    if any(s.type == "expectations" for s in specs):
-        names |= {e.name for a in task.actions for e in a.expectations}
-        names |= {"duration_too_long", "duration_too_short", "action_order"}
-    return {m.name for m in task.failure_modes if names.intersection(m.signatures)}
 
 
 def enough_data(detectors: Sequence[Detector], nominal_trials: int) -> tuple[list[Detector], list[Detector]]:
@@ -84,8 +78,6 @@ def _step(message: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from taskmon.cli.fit import expected_durations, fit_detectors, select_trials
-    from taskmon.cli.monitor import monitor_trials, print_table
     from taskmon.task import load_task
     from taskmon.trial.layouts import find_trials
 
@@ -99,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         raise PluginError(f"task {task.task!r} configures no detectors; the demo has nothing to fit")
     out: Path = args.out
     data, models_dir, reports = out / "data", out / "models", out / "reports"
-    if (models_dir / "models.json").exists() or (data / "split.json").exists():
+    if (models_dir / MODELS_FILE).exists() or (data / "split.json").exists():
         raise TaskmonError(f"{out}: holds an earlier demo; remove it or pass another --out")
     prepare_models_dir(models_dir)
 
@@ -118,18 +110,14 @@ def run(args: argparse.Namespace) -> int:
         raise PluginError(f"every detector of task {task.task!r} wants more nominal trials than "
                           f"{len(fit_data.nominal_train)}; pass a larger --trials")
     _step(f"fitting {', '.join(d.instance_name for d in detectors)}")
-    stats = fit_detectors(task, detectors, fit_data, target_fpr=DEFAULT_TARGET_FPR, quiet=args.quiet)
-    fit = {"trials_dir": str(data), "nominal_train_trials": len(fit_data.nominal_train),
-           "labelled_train_trials": len(fit_data.labelled_train), "calibration_trials": len(fit_data.calibration),
-           "target_fpr": DEFAULT_TARGET_FPR, "seconds": {n: s["fit_s"] for n, s in stats.items()}, "detectors": stats,
-           "expected_durations_s": {str(k): v for k, v in expected_durations(task, fit_data.nominal_train).items()}}
-    write_models(models_dir, task, detectors, fit=fit)
+    fit_task(task, data, models_dir, detectors=detectors, target_fpr=DEFAULT_TARGET_FPR, progress=not args.quiet,
+             data=fit_data)
     models = load_models(models_dir, task)  # what `taskmon monitor` would load
 
     test = find_trials(data, "test")
     _step(f"monitoring {len(test)} test trials into {reports}")
     done, problems = monitor_trials(task, models, test, reports, html=True, video=not args.no_video)
-    print_table(done, reports)
+    print("\n".join(table_lines(done, reports)))
     known = [m for m in done if m.report.ground_truth is not None and m.report.ground_truth.outcome is not None]
     agree = [m for m in known if m.report.verdict == (m.report.ground_truth.outcome_name or "")]
     seen = observable_modes(task, [d.instance_name for d in detectors]) | {"nominal"}
@@ -140,5 +128,5 @@ def run(args: argparse.Namespace) -> int:
           f"({time.perf_counter() - started:.0f} s in all)")
     print(f"open {reports / 'index.html'} in a browser; per-trial JSON in {reports}/<trial>/report.json")
     for problem in problems:
-        print(f"warning: {problem}", file=sys.stderr)
+        log.warning(problem)
     return 1 if problems else 0

@@ -1,10 +1,11 @@
-"""The models directory: what ``taskmon fit`` writes and ``taskmon monitor`` / ``eval`` read.
+"""The models folder: what ``taskmon fit`` writes and ``taskmon monitor`` / ``eval`` read.
 
 ::
 
-    MODELS_DIR/models.json     {"format": "taskmon-models", "format_version": 1, "task": <task name>,
+    MODELS_DIR/models.json     {"format": "taskmon-models", "format_version": 2, "task": <task name>,
                                 "detectors": [{"name": <instance>, "type": <plugin>, "dir": "detectors/<instance>"}],
                                 "action_predictor": null | {"type": <entry point>, "dir": "action_predictor"},
+                                "expected_durations_s": {"<action id>": <seconds>, ...},
                                 "fit": {<statistics: trials used, seconds per detector, ...>}}
     MODELS_DIR/detectors/<instance>/detector.json + tensors.safetensors   (Detector.save)
     MODELS_DIR/action_predictor/...                                        (ActionPredictor.save)
@@ -13,24 +14,38 @@ A folder taskmon did not write, or wrote for another task, is refused with
 a :class:`ModelFileError` that says why, rather than loading whatever is
 there: detectors are code plus learned numbers, and the wrong numbers fail
 silently.
+
+``expected_durations_s`` holds the learned nominal duration of each action
+(:func:`taskmon.tracking.durations.expected_durations` over the nominal
+training trials); :func:`load_models` gives them to every detector
+(``Detector.expected_durations``) and to the action tracker, so action
+progress is the same while fitting and monitoring. Format version 1 kept
+them inside the ``fit`` statistics; such a folder is refused with a
+:class:`ModelFileError` that asks to refit.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from taskmon.atomic import write_text
 from taskmon.detectors.contract import Detector
 from taskmon.detectors.discovery import detector_class
 from taskmon.errors import ModelFileError
 from taskmon.task.model import TaskModel
 
 MODELS_FORMAT = "taskmon-models"
-MODELS_FORMAT_VERSION = 1
+MODELS_FORMAT_VERSION = 2
 MODELS_FILE = "models.json"
+#: The top-level field of models.json with the learned action durations.
+DURATIONS_FIELD = "expected_durations_s"
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -42,15 +57,8 @@ class Models:
     detectors: list[Detector]
     action_predictor: Any | None = None
     fit: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def expected_durations(self) -> dict[int, float]:
-        """Mean nominal duration per action id, learned by ``taskmon fit`` (for action progress)."""
-        raw = self.fit.get("expected_durations_s") or {}
-        try:
-            return {int(k): float(v) for k, v in raw.items()}
-        except (TypeError, ValueError):
-            return {}
+    #: Learned nominal duration per action id (models.json's ``expected_durations_s``), for action progress.
+    expected_durations: dict[int, float] = field(default_factory=dict)
 
 
 def _inside(folder: Path, relative: str, what: str) -> Path:
@@ -67,27 +75,52 @@ def prepare_models_dir(folder: str | Path) -> Path:
         raise ModelFileError(f"{out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     if (out / MODELS_FILE).exists():
-        read_models_json(out)
+        _check_replaceable(out)
     elif any(out.iterdir()):
         raise ModelFileError(f"{out}: not empty and not a taskmon models dir; choose an empty or new folder")
     return out
 
 
+def _older_version(data: Any) -> int | None:
+    """The format_version of a models.json an older taskmon wrote, else None."""
+    if not isinstance(data, dict) or data.get("format") != MODELS_FORMAT:
+        return None
+    version = data.get("format_version")
+    if isinstance(version, int) and not isinstance(version, bool) and version < MODELS_FORMAT_VERSION:
+        return version
+    return None
+
+
+def _check_replaceable(folder: Path) -> None:
+    """A models dir may be (re)written when taskmon wrote it, by this version or an older one."""
+    try:
+        older = _older_version(json.loads((folder / MODELS_FILE).read_text(encoding="utf-8")))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        older = None
+    if older is None:
+        read_models_json(folder)  # raises for anything taskmon did not write
+    else:
+        log.debug("%s: replacing models of format_version %d", folder / MODELS_FILE, older)
+
+
 def write_models(folder: str | Path, task: TaskModel, detectors: Sequence[Detector],
                  fit: Mapping[str, Any] | None = None,
-                 action_predictor: Mapping[str, Any] | None = None) -> Path:
+                 action_predictor: Mapping[str, Any] | None = None,
+                 expected_durations: Mapping[int, float] | None = None) -> Path:
     """Save every detector and write ``models.json``; returns its path (call
     :func:`prepare_models_dir` first to refuse a foreign folder before fitting).
 
     ``action_predictor`` is the entry returned by
     :func:`taskmon.tracking.predictor.fit_action_predictor` (which saved the
     predictor under ``folder/action_predictor``), or None.
+    ``expected_durations`` (seconds per action id) lands in the top-level
+    ``expected_durations_s`` field.
     """
     out = Path(folder)
     existing = out / MODELS_FILE
     out.mkdir(parents=True, exist_ok=True)
     if existing.exists():
-        read_models_json(out)  # refuse to overwrite a foreign folder's file
+        _check_replaceable(out)  # refuse to overwrite a foreign folder's file
     entries = []
     for detector in detectors:
         relative = f"detectors/{detector.instance_name}"
@@ -96,9 +129,12 @@ def write_models(folder: str | Path, task: TaskModel, detectors: Sequence[Detect
     predictor_entry = None
     if action_predictor:
         predictor_entry = {"type": str(action_predictor["type"]), "dir": str(action_predictor["dir"])}
+    durations = {str(int(k)): float(v) for k, v in sorted((expected_durations or {}).items())}
     data = {"format": MODELS_FORMAT, "format_version": MODELS_FORMAT_VERSION, "task": task.task,
-            "detectors": entries, "action_predictor": predictor_entry, "fit": dict(fit or {})}
-    existing.write_text(json.dumps(data, indent=1, default=str))
+            "detectors": entries, "action_predictor": predictor_entry, DURATIONS_FIELD: durations,
+            "fit": dict(fit or {})}
+    write_text(existing, json.dumps(data, indent=1, default=str))
+    log.debug("wrote %s (%d detectors)", existing, len(entries))
     return existing
 
 
@@ -116,7 +152,12 @@ def read_models_json(folder: str | Path) -> dict[str, Any]:
         raise ModelFileError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(data, dict) or data.get("format") != MODELS_FORMAT:
         raise ModelFileError(f"{path}: not a taskmon models file (refusing to load a foreign folder)")
-    if data.get("format_version") != MODELS_FORMAT_VERSION:
+    version = data.get("format_version")
+    if _older_version(data) is not None:
+        raise ModelFileError(f"{path}: written by an older taskmon (models format_version {version}, this taskmon "
+                             f"reads {MODELS_FORMAT_VERSION}); refit the models with `taskmon fit --task TASK "
+                             f"--trials DIR --out {folder}`")
+    if version != MODELS_FORMAT_VERSION:
         raise ModelFileError(f"{path}: unsupported format_version {data.get('format_version')!r} "
                              f"(this taskmon reads {MODELS_FORMAT_VERSION})")
     detectors = data.get("detectors")
@@ -132,17 +173,43 @@ def read_models_json(folder: str | Path) -> dict[str, Any]:
         raise ModelFileError(f"{path}: 'action_predictor' must be null or {{\"type\": ..., \"dir\": ...}}")
     if not isinstance(data.get("task"), str):
         raise ModelFileError(f"{path}: 'task' must name the task the models were fitted for")
+    read_durations(data, path)
     return data
+
+
+def read_durations(data: Mapping[str, Any], path: Path) -> dict[int, float]:
+    """The ``expected_durations_s`` field of a models.json: {action id: seconds}, or a ModelFileError."""
+    raw = data.get(DURATIONS_FIELD)
+    if not isinstance(raw, dict):
+        raise ModelFileError(f"{path}: '{DURATIONS_FIELD}' must be an object of action id to seconds, "
+                             f"got {type(raw).__name__}")
+    durations: dict[int, float] = {}
+    for key, value in raw.items():
+        try:
+            action_id = int(key)
+        except (TypeError, ValueError):
+            raise ModelFileError(f"{path}: '{DURATIONS_FIELD}' key {key!r} must be an action id (an integer)") \
+                from None
+        if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
+            raise ModelFileError(f"{path}: '{DURATIONS_FIELD}'[{key!r}] must be seconds (a number >= 0), "
+                                 f"got {value!r}")
+        durations[action_id] = float(value)
+    return durations
 
 
 def load_models(folder: str | Path, task: TaskModel, only: Sequence[str] | None = None,
                 extra: Mapping[str, type[Detector]] | None = None) -> Models:
-    """Load the detectors (and action predictor) fitted for ``task``."""
+    """Load the detectors (and action predictor) fitted for ``task``.
+
+    Every loaded detector gets the learned action durations
+    (``detector.expected_durations``), as it had them while fitting.
+    """
     folder = Path(folder)
     data = read_models_json(folder)
     if data["task"] != task.task:
         raise ModelFileError(f"{folder / MODELS_FILE}: models were fitted for task {data['task']!r}, "
                              f"not {task.task!r}")
+    durations = read_durations(data, folder / MODELS_FILE)
     detectors: list[Detector] = []
     names = [e["name"] for e in data["detectors"]]
     if only:
@@ -156,7 +223,9 @@ def load_models(folder: str | Path, task: TaskModel, only: Sequence[str] | None 
         cls = detector_class(entry["type"], extra)
         detector = cls.load(_inside(folder, entry["dir"], entry["name"]), task)
         detector.instance_name = entry["name"]
+        detector.expected_durations = dict(durations)
         detectors.append(detector)
+        log.debug("loaded detector %s (%s) from %s", entry["name"], entry["type"], folder / entry["dir"])
     predictor = None
     if data.get("action_predictor"):
         from taskmon.tracking.predictor import load_action_predictor
@@ -164,4 +233,4 @@ def load_models(folder: str | Path, task: TaskModel, only: Sequence[str] | None 
         _inside(folder, data["action_predictor"]["dir"], "action_predictor")
         predictor = load_action_predictor(folder, data["action_predictor"], task)
     return Models(folder=folder, task=data["task"], detectors=detectors, action_predictor=predictor,
-                  fit=dict(data.get("fit") or {}))
+                  fit=dict(data.get("fit") or {}), expected_durations=durations)

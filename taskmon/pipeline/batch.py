@@ -1,0 +1,160 @@
+"""Batch monitoring: replay recorded trials through the fitted detectors and write their failure reports.
+
+For every trial: ``OUT/<trial>/report.json`` (the versioned report), then
+``report.html`` and an annotated video when the renderers
+(:mod:`taskmon.report.html`, :mod:`taskmon.report.video`) are installed,
+and ``OUT/index.html`` when several trials were monitored. A renderer that
+fails is reported and does not lose the JSON report::
+
+    from taskmon.pipeline.batch import monitor_trials, trial_paths
+    from taskmon.pipeline.models import load_models
+    from taskmon.task import load_task
+
+    task = load_task("bookshelf_place")
+    done, problems = monitor_trials(task, load_models("models", task), trial_paths(["data"], "test"), "reports")
+    for monitored in done:
+        print(monitored.trial.name, monitored.report.verdict)
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from taskmon.atomic import write_text
+from taskmon.errors import TaskmonError
+from taskmon.monitor.offline import monitor_trial
+from taskmon.pipeline.models import Models
+from taskmon.report.model import Artifact, Report
+from taskmon.task.model import TaskModel
+from taskmon.trial.layouts import find_trials, layout_of, load_trial
+from taskmon.trial.trial import Trial
+
+REPORT_FILE = "report.json"
+VIDEO_FILE = "annotated.mp4"
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Monitored:
+    """One monitored trial: the trial, its report and the folder the report is in."""
+
+    trial: Trial
+    report: Report
+    folder: Path
+
+
+def trial_paths(paths: Sequence[str | Path], split: str | None = None) -> list[Path]:
+    """Expand dataset folders into their trials, keeping the order given."""
+    found: list[Path] = []
+    for path in map(Path, paths):
+        if not path.exists():
+            raise TaskmonError(f"{path}: no such trial or dataset folder")
+        found.extend([path] if layout_of(path) is not None else find_trials(path, split))
+    return list(dict.fromkeys(found))
+
+
+def _renderer(module: str, function: str) -> Any | None:
+    """A renderer function when its module is installed, else None."""
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name == module:
+            return None
+        raise
+    return getattr(mod, function, None)
+
+
+def render(report: Report, trial: Trial, folder: Path, html: bool = True, video: bool = True) -> list[str]:
+    """Write report.html and the annotated video next to report.json; returns problems met."""
+    problems: list[str] = []
+    if video and trial.has_video:
+        write_video = _renderer("taskmon.report.video", "write_annotated_video")
+        if write_video is not None:
+            try:
+                write_video(report, trial, folder / VIDEO_FILE)
+                report.artifacts = [a for a in report.artifacts if a.path != VIDEO_FILE]
+                report.artifacts.append(Artifact(kind="video", path=VIDEO_FILE,
+                                                 caption="annotated video (action, scores, verdict per frame)"))
+            except Exception as exc:  # noqa: BLE001 - keep the JSON report whatever the renderer does
+                problems.append(f"{trial.name}: annotated video failed: {type(exc).__name__}: {exc}")
+    if html:
+        write_html = _renderer("taskmon.report.html", "write_html")
+        if write_html is not None:
+            try:
+                write_html(report, trial, folder)
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"{trial.name}: HTML report failed: {type(exc).__name__}: {exc}")
+    return problems
+
+
+def write_report(report: Report, folder: Path) -> Path:
+    """Write ``folder/report.json`` atomically; returns its path."""
+    return write_text(Path(folder) / REPORT_FILE, report.model_dump_json(indent=1))
+
+
+def monitor_trials(task: TaskModel, models: Models, paths: Sequence[str | Path], out: str | Path, *,
+                   html: bool = True, video: bool = True, **monitor_options: Any) -> tuple[list[Monitored], list[str]]:
+    """Monitor each trial, write its report and renderings; returns what was monitored and problems met."""
+    out = Path(out)
+    done: list[Monitored] = []
+    problems: list[str] = []
+    used: set[str] = set()
+    for path in paths:
+        trial = load_trial(path)
+        if trial.actions is None and models.action_predictor is not None:
+            from taskmon.tracking.predictor import fill_missing_timeline
+
+            fill_missing_timeline(trial, models.action_predictor)
+        name = trial.name
+        suffix = 2
+        while name in used:
+            name, suffix = f"{trial.name}_{suffix}", suffix + 1
+        used.add(name)
+        folder = out / name
+        folder.mkdir(parents=True, exist_ok=True)
+        log.debug("monitoring %s into %s", path, folder)
+        report = monitor_trial(task, models.detectors, trial, expected_durations=models.expected_durations,
+                               artifacts_dir=folder, **monitor_options)
+        write_report(report, folder)
+        problems.extend(render(report, trial, folder, html=html, video=video))
+        write_report(report, folder)  # again: renderers may have added artifacts
+        log.debug("%s: verdict %s", name, report.verdict)
+        done.append(Monitored(trial, report, folder))
+    if len(done) > 1 and html:
+        write_index = _renderer("taskmon.report.html", "write_index")
+        if write_index is not None:
+            try:
+                write_index([(m.report, f"{m.folder.name}/report.html") for m in done], out)
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"index page failed: {type(exc).__name__}: {exc}")
+    return done, problems
+
+
+def _ground_truth(report: Report) -> str:
+    truth = report.ground_truth
+    if truth is None or truth.outcome is None:
+        return "-"
+    return truth.outcome_name or str(truth.outcome)
+
+
+def table_lines(done: Sequence[Monitored], out: str | Path) -> list[str]:
+    """The lines of the table ``taskmon monitor`` and ``taskmon demo`` print: verdict against ground truth
+    per trial, degraded health notes, and where the reports are."""
+    rows = [("trial", "verdict", "action", "onset", "truth")]
+    for m in done:
+        r = m.report
+        rows.append((m.folder.name, r.verdict, r.failed_action or "-",
+                     "-" if r.onset is None else f"{r.onset:.2f} s", _ground_truth(r)))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    lines = ["  " + "  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
+    lines += [f"  note: {m.folder.name}: degraded {', '.join(m.report.health.degraded)}" for m in done
+              if m.report.health.degraded]
+    index = Path(out) / "index.html"
+    lines.append(f"reports in {index if index.exists() else out}")
+    return lines

@@ -1,0 +1,317 @@
+"""Evaluation: how well the fitted detectors find the labelled failures of a set of trials.
+
+Runs the monitor on each trial (the same code path as batch monitoring),
+collects every detector's calibrated score per frame and the fused score,
+and computes against the labels (:mod:`taskmon.metrics.anomaly`):
+frame-level AUC-ROC and AUC-PR (scores pooled over trials, no per-trial
+normalisation), trial-level precision, recall, F1 and false-positive rate at
+the calibrated threshold (a trial counts as failed when any frame alarms;
+for the fused score, when the monitor's verdict is a failure), and the
+detection delay from the labelled onset to the first alarm.
+
+:func:`evaluate_task` writes ``OUT/metrics.json`` (per detector and
+``fused``, plus each detector's own ``evaluate(trials)`` metrics under
+``evaluate``), ``OUT/scores.npz`` (per-frame scores and labels, for
+re-analysis) and ROC / PR curves as SVG (no plotting library needed)::
+
+    from taskmon.pipeline.evaluate import evaluate_task
+    from taskmon.task import load_task
+
+    evaluation = evaluate_task(load_task("bookshelf_place"), "data", "models", "eval")
+    print(evaluation.metrics["fused"]["frame_auc_roc"])
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from taskmon.atomic import write_text, write_with
+from taskmon.errors import TaskmonError
+from taskmon.metrics.anomaly import (
+    delay_summary,
+    detection_delay,
+    frame_metrics,
+    pr_curve,
+    roc_curve,
+    trial_metrics,
+)
+from taskmon.monitor.offline import monitor_trial
+from taskmon.pipeline.batch import trial_paths
+from taskmon.pipeline.models import Models, load_models
+from taskmon.task.model import TaskModel
+from taskmon.trial.layouts import load_trial
+from taskmon.trial.trial import Trial
+
+FUSED = "fused"
+METRICS_FILE = "metrics.json"
+SCORES_FILE = "scores.npz"
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Collected:
+    """Per-frame scores of every trial, as the monitor produced them."""
+
+    names: list[str]
+    trials: list[str] = field(default_factory=list)
+    times: list[np.ndarray] = field(default_factory=list)
+    labels: list[np.ndarray] = field(default_factory=list)
+    failed: list[bool] = field(default_factory=list)
+    verdict_failed: list[bool] = field(default_factory=list)
+    normalised: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    raw: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    failure_modes: list[str | None] = field(default_factory=list)  # the labelled outcome name of failed trials
+
+    def add(self, name: str, times: np.ndarray, labels: np.ndarray, failed: bool, verdict_failed: bool,
+            normalised: dict[str, np.ndarray], raw: dict[str, np.ndarray], failure_mode: str | None = None) -> None:
+        self.trials.append(name)
+        self.failure_modes.append(failure_mode if failed else None)
+        self.times.append(times)
+        self.labels.append(labels)
+        self.failed.append(failed)
+        self.verdict_failed.append(verdict_failed)
+        for key in [*self.names, FUSED]:
+            self.normalised.setdefault(key, []).append(normalised[key])
+            self.raw.setdefault(key, []).append(raw[key])
+
+
+def collect(task: TaskModel, models: Models, paths: Sequence[Path],
+            progress: bool = True) -> tuple[Collected, list[Trial]]:
+    """Monitor each trial and keep its per-frame scores; returns them and the loaded trials."""
+    from tqdm import tqdm
+
+    names = [d.instance_name for d in models.detectors]
+    out = Collected(names)
+    trials: list[Trial] = []
+    for path in tqdm(paths, desc="eval", unit="trial", disable=not progress, file=sys.stderr):
+        trial = load_trial(path)
+        if trial.actions is None and models.action_predictor is not None:
+            from taskmon.tracking.predictor import fill_missing_timeline
+
+            fill_missing_timeline(trial, models.action_predictor)
+        n = trial.n_frames
+        norm = {k: np.full(n, np.nan) for k in [*names, FUSED]}
+        raw = {k: np.full(n, np.nan) for k in [*names, FUSED]}
+
+        def on_frame(verdict: Any, norm: dict = norm, raw: dict = raw, n: int = n) -> None:
+            i = int(verdict.index)
+            if not 0 <= i < n:
+                return
+            norm[FUSED][i] = verdict.fused
+            raw[FUSED][i] = verdict.fused
+            for name, score in verdict.scores.items():
+                if name in norm and score is not None:
+                    norm[name][i] = score.normalised
+                    raw[name][i] = score.value
+
+        log.debug("evaluating %s", path)
+        report = monitor_trial(task, models.detectors, trial, expected_durations=models.expected_durations,
+                               on_frame=on_frame)
+        labels = trial.labels.frame_mask(n)
+        is_nominal = trial.labels.is_nominal
+        failed = bool(labels.any()) if is_nominal is None else not is_nominal
+        if failed and not labels.any():
+            labels = np.ones(n, dtype=bool)  # a failed trial without frame ranges: every frame counts
+        mode = trial.labels.outcome_name or (f"outcome {trial.labels.outcome}" if trial.labels.outcome else None)
+        out.add(trial.name, trial.frame_times.copy(), labels, failed, report.verdict != "nominal", norm, raw,
+                failure_mode=mode or "unnamed failure")
+        trials.append(trial)
+    return out, trials
+
+
+def compute_metrics(data: Collected) -> dict[str, dict[str, Any]]:
+    """Per detector and fused: frame AUCs (calibrated and raw scores), trial-level metrics, delays."""
+    result: dict[str, dict[str, Any]] = {}
+    labels = np.concatenate(data.labels) if data.labels else np.zeros(0, bool)
+    for key in [*data.names, FUSED]:
+        norm = np.concatenate(data.normalised[key]) if data.labels else np.zeros(0)
+        raw = np.concatenate(data.raw[key]) if data.labels else np.zeros(0)
+        entry: dict[str, Any] = frame_metrics(labels, norm)
+        raw_m = frame_metrics(labels, raw)
+        entry["frame_auc_roc_raw"], entry["frame_auc_pr_raw"] = raw_m["frame_auc_roc"], raw_m["frame_auc_pr"]
+        alarms = [np.nan_to_num(s, nan=-np.inf) >= 1.0 for s in data.normalised[key]]
+        predicted = data.verdict_failed if key == FUSED else [bool(a.any()) for a in alarms]
+        entry.update(trial_metrics(data.failed, predicted).to_json())
+        entry.update(delay_summary([detection_delay(t, lab, a) for t, lab, a in zip(data.times, data.labels,
+                                                                                    alarms)]))
+        entry["frames_scored"] = int(np.isfinite(norm).sum())
+        entry["per_failure_mode"] = per_failure_mode(data, labels, norm)
+        result[key] = entry
+    return result
+
+
+def per_failure_mode(data: Collected, labels: np.ndarray, scores: np.ndarray) -> dict[str, dict[str, Any]]:
+    """Frame AUCs of each failure mode: its trials' anomalous frames against every normal frame.
+
+    One number per mode shows which failures a detector sees and which it
+    misses (a failure by missing motion scores differently from a fall);
+    normal frames of all trials, failed ones included, are the negatives, as
+    in the pooled metric.
+    """
+    mode_of_frame = np.concatenate([np.full(len(lab), m or "", dtype=object)
+                                    for lab, m in zip(data.labels, data.failure_modes)]) if data.labels else \
+        np.zeros(0, dtype=object)
+    out: dict[str, dict[str, Any]] = {}
+    for mode in sorted({m for m in data.failure_modes if m}):
+        chosen = ~labels | (mode_of_frame == mode)
+        positives = labels & chosen
+        if not positives.any():
+            continue
+        entry: dict[str, Any] = frame_metrics(labels[chosen], scores[chosen])
+        entry["trials"] = sum(m == mode for m in data.failure_modes)
+        entry["anomalous_frames"] = int(positives.sum())
+        out[mode] = entry
+    return out
+
+
+def _svg_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str, xlabel: str, ylabel: str,
+                path: Path, diagonal: bool) -> None:
+    """A plain SVG line chart (x and y in [0, 1])."""
+    w, h, m = 520, 420, 50
+    colours = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#000000"]
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h + 20 * len(curves)}" '
+             f'font-family="sans-serif" font-size="12">',
+             f'<rect x="{m}" y="{m // 2}" width="{w - 2 * m}" height="{h - 2 * m}" fill="none" stroke="#444"/>',
+             f'<text x="{w / 2}" y="16" text-anchor="middle">{title}</text>',
+             f'<text x="{w / 2}" y="{h - 12}" text-anchor="middle">{xlabel}</text>',
+             f'<text x="14" y="{h / 2}" transform="rotate(-90 14 {h / 2})" text-anchor="middle">{ylabel}</text>']
+
+    def xy(x: float, y: float) -> str:
+        return f"{m + x * (w - 2 * m):.1f},{m // 2 + (1 - y) * (h - 2 * m):.1f}"
+
+    if diagonal:
+        parts.append(f'<polyline points="{xy(0, 0)} {xy(1, 1)}" stroke="#aaa" stroke-dasharray="4" fill="none"/>')
+    for k in range(0, 11, 2):
+        parts.append(f'<text x="{m + k / 10 * (w - 2 * m):.0f}" y="{h - m // 2 - 8}" '
+                     f'text-anchor="middle">{k / 10:.1f}</text>')
+        parts.append(f'<text x="{m - 6}" y="{m // 2 + (1 - k / 10) * (h - 2 * m) + 4:.0f}" '
+                     f'text-anchor="end">{k / 10:.1f}</text>')
+    for i, (name, (x, y)) in enumerate(curves.items()):
+        colour = colours[i % len(colours)]
+        step = max(1, len(x) // 800)
+        pts = " ".join(xy(float(a), float(b)) for a, b in zip(x[::step], y[::step]))
+        parts.append(f'<polyline points="{pts}" stroke="{colour}" stroke-width="1.5" fill="none"/>')
+        parts.append(f'<text x="{m}" y="{h + 14 + 20 * i}" fill="{colour}">{name}</text>')
+    parts.append("</svg>")
+    write_text(path, "\n".join(parts))
+
+
+def write_plots(data: Collected, metrics: dict[str, dict[str, Any]], out: Path) -> list[str]:
+    """ROC and precision-recall curves of every score as ``out/roc.svg`` and ``out/pr.svg``; the names written."""
+    labels = np.concatenate(data.labels)
+    roc, pr = {}, {}
+    if labels.any() and not labels.all():
+        for key in [*data.names, FUSED]:
+            scores = np.concatenate(data.normalised[key])
+            if not np.isfinite(scores).any():
+                continue
+            fpr, tpr, _ = roc_curve(labels, scores)
+            precision, recall, _ = pr_curve(labels, scores)
+            roc[f"{key} (AUC {metrics[key]['frame_auc_roc']:.3f})"] = (fpr, tpr)
+            pr[f"{key} (AP {metrics[key]['frame_auc_pr']:.3f})"] = (recall, precision)
+    written = []
+    if roc:
+        _svg_curves(roc, "ROC, frame level", "false-positive rate", "true-positive rate", out / "roc.svg", True)
+        _svg_curves(pr, "Precision-recall, frame level", "recall", "precision", out / "pr.svg", False)
+        written = ["roc.svg", "pr.svg"]
+    return written
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+
+@dataclass
+class Evaluation:
+    """What :func:`evaluate_task` computed and wrote."""
+
+    metrics: dict[str, dict[str, Any]]  # per detector instance and "fused"
+    summary: dict[str, Any]  # metrics.json as written (counts, split, plots, then the metrics)
+    out: Path
+    split: str | None
+    n_trials: int
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.out / METRICS_FILE
+
+
+def evaluate_task(task: TaskModel, trials_dir: str | Path, models_dir: str | Path, out: str | Path, *,
+                  split: str | None = None, detectors: Sequence[str] | None = None,
+                  progress: bool = True) -> Evaluation:
+    """Monitor the labelled trials of ``trials_dir`` with the fitted models and write the metrics to ``out``.
+
+    ``split``: the split of split.json to evaluate (default: ``test`` when
+    the dataset has a split.json, else every trial). ``detectors``: only
+    these fitted detectors.
+    """
+    trials_dir, out = Path(trials_dir), Path(out)
+    models = load_models(models_dir, task, only=detectors or None)
+    if not models.detectors:
+        raise TaskmonError(f"{models_dir}: no fitted detectors to evaluate")
+    if split is None and (trials_dir / "split.json").exists():
+        split = "test"
+    paths = trial_paths([trials_dir], split)
+    if not paths:
+        raise TaskmonError(f"{trials_dir}: no trials found" + (f" in split {split!r}" if split else ""))
+    data, trials = collect(task, models, paths, progress=progress)
+    metrics = compute_metrics(data)
+    for detector in models.detectors:
+        try:
+            extra = detector.evaluate(trials)
+        except Exception as exc:  # noqa: BLE001 - one detector's extra metrics must not sink the evaluation
+            extra = {"error": f"{type(exc).__name__}: {exc}"}
+            log.debug("%s: evaluate() failed: %s", detector.instance_name, extra["error"])
+        if extra:
+            metrics[detector.instance_name]["evaluate"] = extra
+    out.mkdir(parents=True, exist_ok=True)
+    plots = write_plots(data, metrics, out)
+    summary = {"format": "taskmon-eval", "task": task.task, "trials": str(trials_dir), "split": split,
+               "n_trials": len(data.trials), "n_failed_trials": int(sum(data.failed)),
+               "n_frames": int(sum(len(lab) for lab in data.labels)),
+               "n_anomalous_frames": int(sum(int(lab.sum()) for lab in data.labels)),
+               "detectors": list(data.names), "plots": plots, **metrics}
+    write_text(out / METRICS_FILE, json.dumps(_json_safe(summary), indent=1))
+    arrays: dict[str, np.ndarray] = {"labels": np.concatenate(data.labels), "trial_names": np.array(data.trials),
+                                     "trial_index": np.concatenate([np.full(len(lab), i) for i, lab in
+                                                                    enumerate(data.labels)])}
+    for key in [*data.names, FUSED]:
+        arrays[f"normalised/{key}"] = np.concatenate(data.normalised[key])
+        arrays[f"raw/{key}"] = np.concatenate(data.raw[key])
+    write_with(out / SCORES_FILE, lambda tmp: np.savez_compressed(tmp, **arrays))
+    log.debug("wrote %s and %s", out / METRICS_FILE, out / SCORES_FILE)
+    return Evaluation(metrics=metrics, summary=summary, out=out, split=split, n_trials=len(data.trials))
+
+
+def observable_modes(task: TaskModel, fitted: Sequence[str] | None = None) -> set[str]:
+    """Failure modes whose signatures name a fitted (default: configured) detector or a task expectation.
+
+    The names of the expectations plugin's own checks are hard-coded here
+    (``duration_too_long``, ``duration_too_short``, ``action_order``) until
+    plugins declare the signatures they emit.
+    """
+    specs = [s for s in task.detectors if fitted is None or s.instance_name in fitted]
+    names = {s.instance_name for s in specs}
+    if any(s.type == "expectations" for s in specs):
+        names |= {e.name for a in task.actions for e in a.expectations}
+        names |= {"duration_too_long", "duration_too_short", "action_order"}
+    return {m.name for m in task.failure_modes if names.intersection(m.signatures)}

@@ -1,0 +1,272 @@
+"""Fit: train and calibrate a task's detectors on a folder of trials and write a models folder.
+
+Which trials each detector sees follows the dataset's ``split.json`` when
+there is one (the simulator writes it): detectors that learn from nominal
+executions get the nominal ``train`` trials, detectors that learn from
+labelled failures get every ``train`` and ``val`` trial, and thresholds are
+calibrated on the nominal ``val`` trials (the nominal training trials when
+there is no ``val``). Without ``split.json`` all trials are used and their
+labels decide. The fitted models land in a models folder
+(:mod:`taskmon.pipeline.models`) that monitoring and evaluation read.
+
+The expected action durations are computed once, from the nominal training
+trials, before any detector is fitted; every detector gets them
+(``Detector.expected_durations``) and models.json stores them
+(``expected_durations_s``)::
+
+    from taskmon.pipeline.fit import fit_task
+    from taskmon.task import load_task
+
+    result = fit_task(load_task("bookshelf_place"), "data", "models")
+    print(result.models_path, result.expected_durations)
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from taskmon.detectors import discovery
+from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
+from taskmon.detectors.discovery import build_detectors
+from taskmon.errors import PluginError, TaskmonError, TrialError
+from taskmon.pipeline.models import prepare_models_dir, write_models
+from taskmon.task.model import DetectorSpec, TaskModel
+from taskmon.tracking.durations import expected_durations
+from taskmon.trial.layouts import load_trials, read_split
+from taskmon.trial.trial import Trial
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class FitData:
+    """The trials each role gets, chosen by split.json or by labels."""
+
+    nominal_train: list[Trial]
+    labelled_train: list[Trial]  # train + val, nominal and failures, for detectors that learn from failures
+    calibration: list[Trial]
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit_task` wrote and learned."""
+
+    models_path: Path  # MODELS_DIR/models.json
+    detectors: list[Detector]
+    statistics: dict[str, Any]  # the "fit" field of models.json
+    expected_durations: dict[int, float]  # seconds per action id, models.json's "expected_durations_s"
+    data: FitData
+    notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def folder(self) -> Path:
+        """The models folder."""
+        return self.models_path.parent
+
+
+def is_nominal(trial: Trial) -> bool:
+    """Unlabelled trials count as nominal (recordings of normal operation)."""
+    return trial.labels.is_nominal is not False
+
+
+def select_trials(folder: str | Path) -> FitData:
+    """Load the trials of ``folder`` and give each its role (see the module docstring)."""
+    folder = Path(folder)
+    splits = read_split(folder)
+    notes: list[str] = []
+    if splits is not None:
+        train = load_trials(folder, "train")
+        val = load_trials(folder, "val") if splits.get("val") else []
+    else:
+        train, val = load_trials(folder), []
+        notes.append("no split.json: every trial is used, labels decide what is nominal")
+    unlabelled = [t.name for t in train + val if t.labels.is_nominal is None]
+    if unlabelled:
+        notes.append(f"{len(unlabelled)} trials have no labels and are taken as nominal")
+    nominal_train = [t for t in train if is_nominal(t)]
+    nominal_val = [t for t in val if is_nominal(t)]
+    if not nominal_train:
+        raise TrialError(f"{folder}: no nominal training trial to fit on"
+                         + (" (split 'train' of split.json)" if splits is not None else ""))
+    calibration = nominal_val or nominal_train
+    if not nominal_val:
+        notes.append("thresholds calibrated on the nominal training trials (no nominal val trials)")
+    return FitData(nominal_train, train + val, calibration, notes)
+
+
+class _ProgressBar:
+    """Adapts the detector's ``progress(done, total)`` callback to a tqdm bar on stderr."""
+
+    def __init__(self, label: str, shown: bool) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(desc=label, unit="step", disable=not shown, file=sys.stderr, leave=True)
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar.total != total:
+            self.bar.total = total
+        self.bar.n = done
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def fit_detectors(task: TaskModel, detectors: Sequence[Detector], data: FitData, target_fpr: float,
+                  progress: bool = True, warnings: list[str] | None = None) -> dict[str, Any]:
+    """Fit and calibrate each detector; returns per-detector statistics for models.json.
+
+    Warnings (too few nominal trials for a detector) are logged and, when
+    ``warnings`` is a list, appended to it.
+    """
+    stats: dict[str, Any] = {}
+    for detector in detectors:
+        trials = data.labelled_train if detector.learns_from_failures else data.nominal_train
+        if not detector.learns_from_failures and len(trials) < detector.recommended_nominal_trials:
+            message = (f"{detector.instance_name} learns from {len(trials)} nominal trials; "
+                       f"{detector.recommended_nominal_trials} or more are recommended, fewer make it flag "
+                       f"ordinary variation")
+            log.warning(message)
+            if warnings is not None:
+                warnings.append(message)
+        log.debug("fitting %s (%s) on %d trials", detector.instance_name, detector.name, len(trials))
+        bar = _ProgressBar(f"fit {detector.instance_name}", progress)
+        try:
+            start = time.perf_counter()
+            detector.fit(trials, progress=bar)
+            fit_s = time.perf_counter() - start
+            bar.bar.set_description(f"calibrate {detector.instance_name}")
+            start = time.perf_counter()
+            detector.calibrate(data.calibration, target_fpr=target_fpr)
+            calibrate_s = time.perf_counter() - start
+        except TaskmonError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - name the plugin instead of a deep traceback
+            raise PluginError(f"detector {detector.instance_name!r} ({detector.name}) failed while fitting: "
+                              f"{type(exc).__name__}: {exc}") from exc
+        finally:
+            bar.close()
+        detector.fitted = True
+        log.debug("%s: fit %.3f s, calibrate %.3f s on %d trials", detector.instance_name, fit_s, calibrate_s,
+                  len(data.calibration))
+        stats[detector.instance_name] = {
+            "type": detector.name, "version": detector.version, "trials": len(trials),
+            "calibration_trials": len(data.calibration), "fit_s": round(fit_s, 3),
+            "calibrate_s": round(calibrate_s, 3)}
+    return stats
+
+
+def fit_statistics(trials_dir: str | Path, data: FitData, target_fpr: float, stats: Mapping[str, Any],
+                   total_s: float) -> dict[str, Any]:
+    """The ``fit`` field of models.json (built here only)."""
+    return {
+        "trials_dir": str(trials_dir),
+        "nominal_train_trials": len(data.nominal_train),
+        "labelled_train_trials": len(data.labelled_train),
+        "calibration_trials": len(data.calibration),
+        "target_fpr": target_fpr,
+        "seconds": {name: s["fit_s"] for name, s in stats.items()},
+        "detectors": dict(stats),
+        "total_s": round(total_s, 3),
+    }
+
+
+def with_installed_detectors(task: TaskModel, names: Sequence[str]) -> TaskModel:
+    """The task, with each of ``names`` that it does not configure added as an installed plugin's defaults.
+
+    ``--detectors motion_expectation`` on a task whose YAML does not list it
+    should fit it rather than make the user copy the YAML first; a name that
+    is neither configured nor installed is an error naming both lists.
+    """
+    configured = [s.instance_name for s in task.detectors]
+    added = [n for n in names if n not in configured]
+    if not added:
+        return task
+    installed = {d.name for d in discovery.installed_detectors() if d.detector_class is not None}
+    unknown = [n for n in added if n not in installed]
+    if unknown:
+        raise PluginError(f"--detectors: {unknown[0]!r} is neither a detector of task {task.task!r} "
+                          f"(configured: {', '.join(configured) or 'none'}) nor an installed detector plugin "
+                          f"(installed: {', '.join(sorted(installed)) or 'none'})")
+    for name in added:
+        log.info(f"task {task.task!r} does not configure {name!r}; fitting it with the plugin's default settings")
+    specs = [*task.detectors, *(DetectorSpec(type=n) for n in added)]
+    return task.model_copy(update={"detectors": specs})
+
+
+def detectors_for(task: TaskModel, only: Sequence[str] | None = None) -> tuple[TaskModel, list[Detector]]:
+    """The task (with installed plugins ``only`` names added) and its detectors to fit (all, or ``only``)."""
+    if only:
+        task = with_installed_detectors(task, only)
+    if not task.detectors:
+        raise PluginError(f"task {task.task!r} configures no detectors (add a 'detectors:' list to its YAML)")
+    return task, build_detectors(task, only=only or None)
+
+
+def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
+             detectors: Sequence[Detector] | None = None, target_fpr: float = DEFAULT_TARGET_FPR,
+             action_predictor: str | None = None, progress: bool = True,
+             data: FitData | None = None) -> FitResult:
+    """Fit and calibrate detectors on the trials of ``trials_dir`` and write the models folder ``out``.
+
+    ``detectors``: built detectors to fit (default: every detector the task
+    configures). ``action_predictor``: an entry point of
+    ``taskmon.action_predictors`` to train for trials without an action
+    timeline. ``data``: the trials of ``trials_dir`` already chosen by
+    :func:`select_trials` (not to load them twice). Notes and warnings are
+    logged and returned in the result.
+    """
+    if not 0.0 <= target_fpr < 1.0:
+        raise TaskmonError(f"target_fpr must be in [0, 1), got {target_fpr}")
+    chosen = list(detectors) if detectors is not None else detectors_for(task)[1]
+    if not chosen:
+        raise PluginError(f"task {task.task!r}: no detectors to fit")
+    folder = prepare_models_dir(out)
+    if data is None:
+        data = select_trials(trials_dir)
+    notes = list(data.notes)
+    warnings: list[str] = []
+    for note in data.notes:
+        log.info(note)
+
+    predictor_entry = None
+    seen = {id(t) for t in data.labelled_train}
+    everything = data.labelled_train + [t for t in data.calibration if id(t) not in seen]
+    if action_predictor:
+        from taskmon.tracking.predictor import (
+            fill_missing_timeline,
+            fit_action_predictor,
+            load_action_predictor,
+        )
+
+        predictor_entry = fit_action_predictor(task, everything, action_predictor, folder / "action_predictor")
+        predictor = load_action_predictor(folder, predictor_entry, task)
+        filled = sum(fill_missing_timeline(t, predictor) for t in everything)
+        if filled:
+            notes.append(f"action timelines predicted for {filled} trials")
+            log.info(notes[-1])
+    missing = [t.name for t in everything if t.actions is None]
+    if missing:
+        notes.append(f"{len(missing)} trials have no action timeline (e.g. {missing[0]}); pass "
+                     f"--action-predictor to learn one")
+        log.info(notes[-1])
+
+    started = time.perf_counter()
+    durations = expected_durations(task, data.nominal_train)
+    log.debug("expected action durations (s): %s", durations)
+    for detector in chosen:
+        detector.expected_durations = dict(durations)
+    stats = fit_detectors(task, chosen, data, target_fpr, progress=progress, warnings=warnings)
+    statistics = fit_statistics(trials_dir, data, target_fpr, stats, time.perf_counter() - started)
+    path = write_models(folder, task, chosen, fit=statistics, action_predictor=predictor_entry,
+                        expected_durations=durations)
+    return FitResult(models_path=path, detectors=chosen, statistics=statistics, expected_durations=durations,
+                     data=data, notes=notes, warnings=warnings)
