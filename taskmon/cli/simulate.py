@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 
 from taskmon.errors import TaskmonError
+
+log = logging.getLogger(__name__)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -45,6 +48,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.fps is not None and args.fps <= 0:
         raise TaskmonError(f"--fps must be positive, got {args.fps}")
+    log.debug("simulating %d trials of %s (seed %d, failure rate %g, size %s, fps %s, workers %s) into %s",
+              args.trials, args.task, args.seed, args.failure_rate, args.size or "the camera's",
+              args.fps or "the camera's", args.workers or "default", args.out)
     summary = simulate_dataset(args.task, args.trials, args.seed, args.out, failure_rate=args.failure_rate,
                                size=args.size, fps=args.fps, workers=args.workers, progress=not args.json)
     if args.json:
