@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -59,6 +60,8 @@ def test_verbose_shows_debug_messages(bare_task, tmp_path, capsys):
     assert "note: task 'toy_carry' does not configure 'toy_weight'" in err  # notes too
     assert fit([], task_file, data, tmp_path / "m2") == 0  # the next command is back to the default level
     assert "debug:" not in capsys.readouterr().err
+    logger = logging.getLogger("taskmon")
+    assert logger.handlers == [] and logger.propagate  # a command leaves the logging set-up as it found it
 
 
 def test_quiet_and_verbose_together_are_refused(capsys):

@@ -16,11 +16,12 @@ into a closed pipe (``taskmon schema | head -1``) ends quietly.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import TextIO
 
 from taskmon.errors import TaskmonError
@@ -71,19 +72,25 @@ class _PrefixFormatter(logging.Formatter):
         return f"{prefix}: {message}"
 
 
-def configure_logging(verbosity: int = 0) -> logging.Logger:
-    """Send the ``taskmon`` loggers to stderr: -1 warnings only, 0 notes and warnings, 1 and up debug too."""
+@contextlib.contextmanager
+def cli_logging(verbosity: int = 0) -> Iterator[logging.Logger]:
+    """Send the ``taskmon`` loggers to stderr while a command runs: -1 warnings only, 0 notes and warnings,
+    1 debug too. The logger's level, handlers and propagation are put back afterwards."""
     logger = logging.getLogger("taskmon")
-    handler = next((h for h in logger.handlers if isinstance(h, _StderrHandler)), None)
-    if handler is None:
-        handler = _StderrHandler()
-        handler.setFormatter(_PrefixFormatter())
-        logger.addHandler(handler)
+    saved = (logger.level, logger.propagate)
+    handler = _StderrHandler()
+    handler.setFormatter(_PrefixFormatter())
     level = logging.WARNING if verbosity < 0 else logging.INFO if verbosity == 0 else logging.DEBUG
-    logger.setLevel(level)
     handler.setLevel(level)
+    logger.addHandler(handler)
+    logger.setLevel(level)
     logger.propagate = False  # the command line owns stderr; no second copy through the root logger
-    return logger
+    try:
+        yield logger
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(saved[0])
+        logger.propagate = saved[1]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -117,11 +124,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
-    configure_logging(args.verbosity)
     if args.verbosity < 0 and hasattr(args, "quiet"):
         args.quiet = True  # the sub-command's own --quiet: no progress bars
     try:
-        code = int(args._run(args) or 0)
+        with cli_logging(args.verbosity):
+            code = int(args._run(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
         return code
     except BrokenPipeError:

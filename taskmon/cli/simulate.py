@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
               args.trials, args.task, args.seed, args.failure_rate, args.size or "the camera's",
               args.fps or "the camera's", args.workers or "default", args.out)
     summary = simulate_dataset(args.task, args.trials, args.seed, args.out, failure_rate=args.failure_rate,
-                               size=args.size, fps=args.fps, workers=args.workers, progress=not args.json)
+                               size=args.size, fps=args.fps, workers=args.workers,
+                               progress=not args.json and getattr(args, "verbosity", 0) >= 0)
     if args.json:
         print(json.dumps(summary, indent=1))
     else:
