@@ -10,6 +10,11 @@ The names a user needs, importable from ``taskmon`` directly::
     report = taskmon.monitor_trial(task, models.detectors, trial)
     print(report.verdict, report.failed_action, report.onset)
 
+Fitting and evaluating (the pipelines of ``taskmon fit`` / ``monitor`` / ``eval``, docs/pipeline.md)::
+
+    fitted = taskmon.fit_task(task, "data/bookshelf", "models/bookshelf")
+    evaluation = taskmon.evaluate_task(task, "data/bookshelf", fitted.folder, "eval")
+
 Streaming on a robot: ``taskmon.Monitor(task, detectors, tracker).step(observation)``
 per tick and ``finish()`` at the end. Everything else lives in the layer that
 defines it (docs/architecture.md); nothing inside the package imports this
@@ -21,6 +26,10 @@ from taskmon.detectors import Detector, Score, ScoreDetails, build_detectors
 from taskmon.errors import TaskmonError
 from taskmon.monitor import FrameVerdict, Monitor, monitor_trial
 from taskmon.observation import ActionState, Observation
+from taskmon.pipeline.batch import monitor_trials
+from taskmon.pipeline.evaluate import evaluate_task
+from taskmon.pipeline.fit import fit_task
+from taskmon.pipeline.models import load_models
 from taskmon.report.model import Report
 from taskmon.task import TaskModel, load_task
 from taskmon.trial import Trial, load_trial
@@ -28,4 +37,5 @@ from taskmon.version import __version__
 
 __all__ = ["ActionState", "Detector", "FrameVerdict", "FusionStrategy", "Level", "Monitor", "Observation", "Report",
            "Score", "ScoreDetails", "TaskModel", "TaskmonError", "Trial", "Verdict", "__version__",
-           "build_detectors", "load_task", "load_trial", "monitor_trial"]
+           "build_detectors", "evaluate_task", "fit_task", "load_models", "load_task", "load_trial", "monitor_trial",
+           "monitor_trials"]
