@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     print("\n".join(table_lines(done, reports)))
     known = [m for m in done if m.report.ground_truth is not None and m.report.ground_truth.outcome is not None]
     agree = [m for m in known if m.report.verdict == (m.report.ground_truth.outcome_name or "")]
-    seen = observable_modes(task, [d.instance_name for d in detectors]) | {"nominal"}
+    seen = observable_modes(task, detectors) | {"nominal"}
     visible = [m for m in known if (m.report.ground_truth.outcome_name or "") in seen]
     print(f"verdict matches the simulator's ground truth in {len(agree)}/{len(known)} test trials; "
           f"{sum(m in agree for m in visible)}/{len(visible)} of those whose failure the configured detectors "

@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from taskmon.pipeline.evaluate import evaluate_task
+from taskmon.pipeline.evaluate import FUSED, evaluate_task
 from taskmon.task import load_task
 
 
@@ -64,11 +64,28 @@ def print_failure_modes(metrics: dict[str, dict[str, Any]]) -> None:
                                            for m, c in zip(modes, cols)))
 
 
+def print_identification(metrics: dict[str, dict[str, Any]]) -> None:
+    """Which failure mode the report named against the labelled one (detected failed trials)."""
+    found = metrics.get(FUSED, {}).get("identification", {}).get("symbolic")
+    if not found or not found.get("detected_failed_trials"):
+        return
+    print(f"failure mode named right in {found['named_right']}/{found['detected_failed_trials']} detected failed "
+          f"trials ({found['accuracy']:.0%})")
+    confusion = found["confusion"]
+    named = sorted({n for row in confusion.values() for n in row})
+    width = max([len("labelled \\ named"), *(len(m) for m in confusion)]) + 2
+    cols = [max(len(n), 4) for n in named]
+    print("labelled \\ named".ljust(width) + " ".join(n.rjust(c) for n, c in zip(named, cols)))
+    for mode, row in confusion.items():
+        print(mode.ljust(width) + " ".join(str(row.get(n, 0)).rjust(c) for n, c in zip(named, cols)))
+
+
 def run(args: argparse.Namespace) -> int:
     task = load_task(args.task)
     evaluation = evaluate_task(task, args.trials, args.models, args.out, split=args.split,
                                detectors=args.detectors, progress=not args.quiet)
     print_table(evaluation.metrics)
     print_failure_modes(evaluation.metrics)
+    print_identification(evaluation.metrics)
     print(f"wrote {evaluation.metrics_path} ({evaluation.n_trials} trials, split {evaluation.split or 'all'})")
     return 0

@@ -35,6 +35,8 @@ from typing import Any
 import numpy as np
 
 from taskmon.atomic import write_text, write_with
+from taskmon.common import NOMINAL, UNMONITORED
+from taskmon.detectors.contract import Detector
 from taskmon.errors import TaskmonError
 from taskmon.metrics.anomaly import (
     delay_summary,
@@ -71,10 +73,13 @@ class Collected:
     normalised: dict[str, list[np.ndarray]] = field(default_factory=dict)
     raw: dict[str, list[np.ndarray]] = field(default_factory=dict)
     failure_modes: list[str | None] = field(default_factory=list)  # the labelled outcome name of failed trials
+    named: list[str] = field(default_factory=list)  # the report's verdict of each trial
 
     def add(self, name: str, times: np.ndarray, labels: np.ndarray, failed: bool, verdict_failed: bool,
-            normalised: dict[str, np.ndarray], raw: dict[str, np.ndarray], failure_mode: str | None = None) -> None:
+            normalised: dict[str, np.ndarray], raw: dict[str, np.ndarray], failure_mode: str | None = None,
+            named: str = NOMINAL) -> None:
         self.trials.append(name)
+        self.named.append(named)
         self.failure_modes.append(failure_mode if failed else None)
         self.times.append(times)
         self.labels.append(labels)
@@ -123,8 +128,8 @@ def collect(task: TaskModel, models: Models, paths: Sequence[Path],
         if failed and not labels.any():
             labels = np.ones(n, dtype=bool)  # a failed trial without frame ranges: every frame counts
         mode = trial.labels.outcome_name or (f"outcome {trial.labels.outcome}" if trial.labels.outcome else None)
-        out.add(trial.name, trial.frame_times.copy(), labels, failed, report.verdict != "nominal", norm, raw,
-                failure_mode=mode or "unnamed failure")
+        out.add(trial.name, trial.frame_times.copy(), labels, failed, report.verdict not in (NOMINAL, UNMONITORED),
+                norm, raw, failure_mode=mode or "unnamed failure", named=report.verdict)
         trials.append(trial)
     return out, trials
 
@@ -147,7 +152,37 @@ def compute_metrics(data: Collected) -> dict[str, dict[str, Any]]:
         entry["frames_scored"] = int(np.isfinite(norm).sum())
         entry["per_failure_mode"] = per_failure_mode(data, labels, norm)
         result[key] = entry
+    result[FUSED]["identification"] = {"symbolic": identification(data)}
     return result
+
+
+def identification(data: Collected) -> dict[str, Any]:
+    """How often the named failure mode is the labelled one, over the failed trials the monitor detected.
+
+    ``accuracy`` over detected failed trials; ``per_mode`` recall of each
+    labelled mode (right / detected trials of that mode); ``confusion``:
+    labelled mode -> named mode -> trials. Missed failures are left out
+    (detection is measured by the trial metrics); ``unmonitored`` trials are
+    counted apart.
+    """
+    confusion: dict[str, dict[str, int]] = {}
+    right = detected = unmonitored = 0
+    for failed, flagged, truth, named in zip(data.failed, data.verdict_failed, data.failure_modes, data.named):
+        if not failed:
+            continue
+        unmonitored += int(named == UNMONITORED)
+        if not flagged:
+            continue
+        truth = truth or "unnamed failure"
+        detected += 1
+        right += int(named == truth)
+        row = confusion.setdefault(truth, {})
+        row[named] = row.get(named, 0) + 1
+    per_mode = {mode: {"recall": row.get(mode, 0) / sum(row.values()), "trials": sum(row.values())}
+                for mode, row in sorted(confusion.items())}
+    return {"accuracy": right / detected if detected else float("nan"), "detected_failed_trials": detected,
+            "named_right": right, "unmonitored_failed_trials": unmonitored, "per_mode": per_mode,
+            "confusion": {k: dict(sorted(v.items())) for k, v in sorted(confusion.items())}}
 
 
 def per_failure_mode(data: Collected, labels: np.ndarray, scores: np.ndarray) -> dict[str, dict[str, Any]]:
@@ -302,16 +337,12 @@ def evaluate_task(task: TaskModel, trials_dir: str | Path, models_dir: str | Pat
     return Evaluation(metrics=metrics, summary=summary, out=out, split=split, n_trials=len(data.trials))
 
 
-def observable_modes(task: TaskModel, fitted: Sequence[str] | None = None) -> set[str]:
-    """Failure modes whose signatures name a fitted (default: configured) detector or a task expectation.
-
-    The names of the expectations plugin's own checks are hard-coded here
-    (``duration_too_long``, ``duration_too_short``, ``action_order``) until
-    plugins declare the signatures they emit.
-    """
-    specs = [s for s in task.detectors if fitted is None or s.instance_name in fitted]
-    names = {s.instance_name for s in specs}
-    if any(s.type == "expectations" for s in specs):
-        names |= {e.name for a in task.actions for e in a.expectations}
-        names |= {"duration_too_long", "duration_too_short", "action_order"}
+def observable_modes(task: TaskModel, detectors: Sequence[Detector]) -> set[str]:
+    """Failure modes whose signatures name something these detectors can report (``signature_names``)."""
+    names: set[str] = set()
+    for detector in detectors:
+        try:
+            names |= set(detector.signature_names())
+        except Exception:  # noqa: BLE001 - a plugin's listing must not stop the demo
+            names.add(detector.instance_name)
     return {m.name for m in task.failure_modes if names.intersection(m.signatures)}

@@ -35,6 +35,7 @@ from taskmon.detectors import discovery
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
 from taskmon.detectors.discovery import build_detectors
 from taskmon.errors import PluginError, TaskmonError, TrialError
+from taskmon.features.store import shared_features
 from taskmon.pipeline.models import prepare_models_dir, write_models
 from taskmon.task.model import DetectorSpec, TaskModel
 from taskmon.tracking.durations import expected_durations
@@ -128,40 +129,47 @@ def fit_detectors(task: TaskModel, detectors: Sequence[Detector], data: FitData,
     ``warnings`` is a list, appended to it.
     """
     stats: dict[str, Any] = {}
-    for detector in detectors:
-        trials = data.labelled_train if detector.learns_from_failures else data.nominal_train
-        if not detector.learns_from_failures and len(trials) < detector.recommended_nominal_trials:
-            message = (f"{detector.instance_name} learns from {len(trials)} nominal trials; "
-                       f"{detector.recommended_nominal_trials} or more are recommended, fewer make it flag "
-                       f"ordinary variation")
-            log.warning(message)
-            if warnings is not None:
-                warnings.append(message)
-        log.debug("fitting %s (%s) on %d trials", detector.instance_name, detector.name, len(trials))
-        bar = _ProgressBar(f"fit {detector.instance_name}", progress)
-        try:
-            start = time.perf_counter()
-            detector.fit(trials, progress=bar)
-            fit_s = time.perf_counter() - start
-            bar.bar.set_description(f"calibrate {detector.instance_name}")
-            start = time.perf_counter()
-            detector.calibrate(data.calibration, target_fpr=target_fpr)
-            calibrate_s = time.perf_counter() - start
-        except TaskmonError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - name the plugin instead of a deep traceback
-            raise PluginError(f"detector {detector.instance_name!r} ({detector.name}) failed while fitting: "
-                              f"{type(exc).__name__}: {exc}") from exc
-        finally:
-            bar.close()
-        detector.fitted = True
-        log.debug("%s: fit %.3f s, calibrate %.3f s on %d trials", detector.instance_name, fit_s, calibrate_s,
-                  len(data.calibration))
-        stats[detector.instance_name] = {
-            "type": detector.name, "version": detector.version, "trials": len(trials),
+    # one store for the whole run: a shared feature (flow, body, registration) is computed once per trial
+    with shared_features():
+        for detector in detectors:
+            stats[detector.instance_name] = _fit_one(detector, data, target_fpr, progress, warnings)
+    return stats
+
+
+def _fit_one(detector: Detector, data: FitData, target_fpr: float, progress: bool,
+             warnings: list[str] | None) -> dict[str, Any]:
+    """Fit and calibrate one detector; its statistics for models.json."""
+    trials = data.labelled_train if detector.learns_from_failures else data.nominal_train
+    if not detector.learns_from_failures and len(trials) < detector.recommended_nominal_trials:
+        message = (f"{detector.instance_name} learns from {len(trials)} nominal trials; "
+                   f"{detector.recommended_nominal_trials} or more are recommended, fewer make it flag "
+                   f"ordinary variation")
+        log.warning(message)
+        if warnings is not None:
+            warnings.append(message)
+    log.debug("fitting %s (%s) on %d trials", detector.instance_name, detector.name, len(trials))
+    bar = _ProgressBar(f"fit {detector.instance_name}", progress)
+    try:
+        start = time.perf_counter()
+        detector.fit(trials, progress=bar)
+        fit_s = time.perf_counter() - start
+        bar.bar.set_description(f"calibrate {detector.instance_name}")
+        start = time.perf_counter()
+        detector.calibrate(data.calibration, target_fpr=target_fpr)
+        calibrate_s = time.perf_counter() - start
+    except TaskmonError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - name the plugin instead of a deep traceback
+        raise PluginError(f"detector {detector.instance_name!r} ({detector.name}) failed while fitting: "
+                          f"{type(exc).__name__}: {exc}") from exc
+    finally:
+        bar.close()
+    detector.fitted = True
+    log.debug("%s: fit %.3f s, calibrate %.3f s on %d trials", detector.instance_name, fit_s, calibrate_s,
+              len(data.calibration))
+    return {"type": detector.name, "version": detector.version, "trials": len(trials),
             "calibration_trials": len(data.calibration), "fit_s": round(fit_s, 3),
             "calibrate_s": round(calibrate_s, 3)}
-    return stats
 
 
 def fit_statistics(trials_dir: str | Path, data: FitData, target_fpr: float, stats: Mapping[str, Any],
