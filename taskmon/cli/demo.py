@@ -116,8 +116,9 @@ def run(args: argparse.Namespace) -> int:
 
     test = find_trials(data, "test")
     _step(f"monitoring {len(test)} test trials into {reports}")
-    done, problems = monitor_trials(task, models, test, reports, html=True, video=not args.no_video)
-    print("\n".join(table_lines(done, reports)))
+    batch = monitor_trials(task, models, test, reports, html=True, video=not args.no_video)
+    done, problems = batch.done, batch.problems + [p.line() for p in batch.failed]
+    print("\n".join(table_lines(done, reports, batch.failed)))
     known = [m for m in done if m.report.ground_truth is not None and m.report.ground_truth.outcome is not None]
     agree = [m for m in known if m.report.verdict == (m.report.ground_truth.outcome_name or "")]
     seen = observable_modes(task, detectors) | {"nominal"}

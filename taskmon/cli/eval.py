@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from taskmon.pipeline.evaluate import FUSED, evaluate_task
+from taskmon.pipeline.problems import EXIT_TRIALS_FAILED, summary_line
 from taskmon.task import load_task
 
 
@@ -31,6 +32,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="split of split.json to evaluate (default: test when the dataset has split.json)")
     p.add_argument("--detectors", nargs="*", default=None, help="only these fitted detectors")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--fail-fast", action="store_true",
+                   help="stop at the first trial that fails to load or monitor (default: report it, skip it, compute "
+                        f"the metrics on the others, and exit with code {EXIT_TRIALS_FAILED})")
     return p
 
 
@@ -83,9 +87,12 @@ def print_identification(metrics: dict[str, dict[str, Any]]) -> None:
 def run(args: argparse.Namespace) -> int:
     task = load_task(args.task)
     evaluation = evaluate_task(task, args.trials, args.models, args.out, split=args.split,
-                               detectors=args.detectors, progress=not args.quiet)
+                               detectors=args.detectors, progress=not args.quiet, fail_fast=args.fail_fast)
     print_table(evaluation.metrics)
     print_failure_modes(evaluation.metrics)
     print_identification(evaluation.metrics)
     print(f"wrote {evaluation.metrics_path} ({evaluation.n_trials} trials, split {evaluation.split or 'all'})")
+    if evaluation.failed:
+        print(summary_line(evaluation.failed, evaluation.n_trials + len(evaluation.failed)))
+        return EXIT_TRIALS_FAILED
     return 0

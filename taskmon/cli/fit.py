@@ -14,6 +14,7 @@ from pathlib import Path
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR
 from taskmon.errors import TaskmonError
 from taskmon.pipeline.fit import detectors_for, fit_task
+from taskmon.pipeline.problems import EXIT_TRIALS_FAILED, summary_line
 from taskmon.task import load_task
 
 
@@ -34,6 +35,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="also train an action predictor (entry point in taskmon.action_predictors) for trials "
                         "recorded without an action timeline")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--fail-fast", action="store_true",
+                   help="stop at the first trial that fails to load (default: report it, leave it out, fit on the "
+                        f"others, and exit with code {EXIT_TRIALS_FAILED})")
     return p
 
 
@@ -44,11 +48,15 @@ def run(args: argparse.Namespace) -> int:
     only = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else None
     task, detectors = detectors_for(task, only)
     result = fit_task(task, args.trials, args.out, detectors=detectors, target_fpr=args.target_fpr,
-                      action_predictor=args.action_predictor, progress=not args.quiet)
+                      action_predictor=args.action_predictor, progress=not args.quiet, fail_fast=args.fail_fast)
     n = len(result.detectors)
     data = result.data
     print(f"fitted {n} detector{'s' if n != 1 else ''} for task {task.task} on "
           f"{len(data.nominal_train)} nominal trials ({len(data.calibration)} for calibration): {result.models_path}")
     for name, s in result.statistics["detectors"].items():
         print(f"  {name:<24} {s['type']:<20} fit {s['fit_s']:8.2f} s  calibrate {s['calibrate_s']:8.2f} s")
+    if data.skipped:
+        total = len(data.skipped) + len({id(t) for t in data.labelled_train + data.calibration})
+        print(summary_line(data.skipped, total))
+        return EXIT_TRIALS_FAILED
     return 0

@@ -18,6 +18,7 @@ from taskmon.errors import TaskmonError
 from taskmon.monitor.monitor import DEFAULT_MAX_DETECTOR_MS, DEFAULT_STALE_AFTER_S
 from taskmon.pipeline.batch import Monitored, monitor_trials, table_lines, trial_paths
 from taskmon.pipeline.models import load_models
+from taskmon.pipeline.problems import EXIT_TRIALS_FAILED, summary_line
 from taskmon.task import load_task
 
 log = logging.getLogger(__name__)
@@ -41,6 +42,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help=f"a sensor reading older than this makes the frame stale (default {DEFAULT_STALE_AFTER_S:g})")
     p.add_argument("--no-html", action="store_true", help="do not write report.html")
     p.add_argument("--no-video", action="store_true", help="do not write the annotated video")
+    p.add_argument("--fail-fast", action="store_true",
+                   help="stop at the first trial that fails to load or monitor (default: report it, skip it, go on, "
+                        f"and exit with code {EXIT_TRIALS_FAILED})")
     return p
 
 
@@ -56,10 +60,13 @@ def run(args: argparse.Namespace) -> int:
     if not models.detectors:
         raise TaskmonError(f"{args.models}: no fitted detectors to run")
     paths = trial_paths(args.trials, args.split)
-    done, problems = monitor_trials(task, models, paths, args.out, html=not args.no_html,
-                                    video=not args.no_video, max_detector_ms=args.max_detector_ms or None,
-                                    stale_after_s=args.stale_after)
-    print_table(done, args.out)
-    for problem in problems:
+    batch = monitor_trials(task, models, paths, args.out, html=not args.no_html, video=not args.no_video,
+                           fail_fast=args.fail_fast, max_detector_ms=args.max_detector_ms or None,
+                           stale_after_s=args.stale_after)
+    print("\n".join(table_lines(batch.done, args.out, batch.failed)))
+    for problem in batch.problems:
         log.warning(problem)
-    return 1 if problems else 0
+    if batch.failed:
+        print(summary_line(batch.failed, len(paths)))
+        return EXIT_TRIALS_FAILED
+    return 1 if batch.problems else 0

@@ -11,9 +11,14 @@ fails is reported and does not lose the JSON report::
     from taskmon.task import load_task
 
     task = load_task("bookshelf_place")
-    done, problems = monitor_trials(task, load_models("models", task), trial_paths(["data"], "test"), "reports")
-    for monitored in done:
+    batch = monitor_trials(task, load_models("models", task), trial_paths(["data"], "test"), "reports")
+    for monitored in batch.done:
         print(monitored.trial.name, monitored.report.verdict)
+    for problem in batch.failed:  # trials that failed to load or monitor: skipped, the others went on
+        print(problem.line())
+
+A trial that fails to load, monitor or write is reported and skipped
+(:mod:`taskmon.pipeline.problems`); ``fail_fast=True`` raises instead.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from __future__ import annotations
 import importlib
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +34,7 @@ from taskmon.atomic import write_text
 from taskmon.errors import TaskmonError
 from taskmon.monitor.offline import monitor_trial
 from taskmon.pipeline.models import Models
+from taskmon.pipeline.problems import TrialProblem, attempt
 from taskmon.report.model import Artifact, Report
 from taskmon.task.model import TaskModel
 from taskmon.trial.layouts import find_trials, layout_of, load_trial
@@ -47,6 +53,15 @@ class Monitored:
     trial: Trial
     report: Report
     folder: Path
+
+
+@dataclass
+class BatchResult:
+    """What a batch run did: the trials monitored, problems met (renderers), the trials that failed."""
+
+    done: list[Monitored] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+    failed: list[TrialProblem] = field(default_factory=list)
 
 
 def trial_paths(paths: Sequence[str | Path], split: str | None = None) -> list[Path]:
@@ -99,41 +114,52 @@ def write_report(report: Report, folder: Path) -> Path:
 
 
 def monitor_trials(task: TaskModel, models: Models, paths: Sequence[str | Path], out: str | Path, *,
-                   html: bool = True, video: bool = True, **monitor_options: Any) -> tuple[list[Monitored], list[str]]:
-    """Monitor each trial, write its report and renderings; returns what was monitored and problems met."""
+                   html: bool = True, video: bool = True, fail_fast: bool = False,
+                   **monitor_options: Any) -> BatchResult:
+    """Monitor each trial, write its report and renderings; a trial that fails is reported and skipped."""
     out = Path(out)
-    done: list[Monitored] = []
-    problems: list[str] = []
+    result = BatchResult()
     used: set[str] = set()
     for path in paths:
-        trial = load_trial(path)
-        if trial.actions is None and models.action_predictor is not None:
-            from taskmon.tracking.predictor import fill_missing_timeline
-
-            fill_missing_timeline(trial, models.action_predictor)
+        trial = attempt(path, "load", lambda path=path: load_trial(path), result.failed, fail_fast)
+        if trial is None:
+            continue
         name = trial.name
         suffix = 2
         while name in used:
             name, suffix = f"{trial.name}_{suffix}", suffix + 1
         used.add(name)
         folder = out / name
-        folder.mkdir(parents=True, exist_ok=True)
-        log.debug("monitoring %s into %s", path, folder)
-        report = monitor_trial(task, models.detectors, trial, expected_durations=models.expected_durations,
-                               artifacts_dir=folder, **monitor_options)
-        write_report(report, folder)
-        problems.extend(render(report, trial, folder, html=html, video=video))
-        write_report(report, folder)  # again: renderers may have added artifacts
-        log.debug("%s: verdict %s", name, report.verdict)
-        done.append(Monitored(trial, report, folder))
-    if len(done) > 1 and html:
+        done = attempt(path, "monitor", lambda trial=trial, folder=folder: _monitor_one(
+            task, models, trial, folder, html, video, result.problems, monitor_options), result.failed, fail_fast)
+        if done is not None:
+            result.done.append(done)
+    if (len(result.done) > 1 or result.failed) and html:
         write_index = _renderer("taskmon.report.html", "write_index")
         if write_index is not None:
             try:
-                write_index([(m.report, f"{m.folder.name}/report.html") for m in done], out)
+                write_index([(m.report, f"{m.folder.name}/report.html") for m in result.done], out,
+                            failed=[(Path(p.trial).name, p.line()) for p in result.failed])
             except Exception as exc:  # noqa: BLE001
-                problems.append(f"index page failed: {type(exc).__name__}: {exc}")
-    return done, problems
+                result.problems.append(f"index page failed: {type(exc).__name__}: {exc}")
+    return result
+
+
+def _monitor_one(task: TaskModel, models: Models, trial: Trial, folder: Path, html: bool, video: bool,
+                 problems: list[str], monitor_options: dict[str, Any]) -> Monitored:
+    if trial.actions is None and models.action_predictor is not None:
+        from taskmon.tracking.predictor import fill_missing_timeline
+
+        fill_missing_timeline(trial, models.action_predictor)
+    folder.mkdir(parents=True, exist_ok=True)
+    log.debug("monitoring %s into %s", trial.name, folder)
+    report = monitor_trial(task, models.detectors, trial, expected_durations=models.expected_durations,
+                           artifacts_dir=folder, **monitor_options)
+    write_report(report, folder)
+    problems.extend(render(report, trial, folder, html=html, video=video))
+    write_report(report, folder)  # again: renderers may have added artifacts
+    log.debug("%s: verdict %s", trial.name, report.verdict)
+    return Monitored(trial, report, folder)
 
 
 def _ground_truth(report: Report) -> str:
@@ -143,14 +169,17 @@ def _ground_truth(report: Report) -> str:
     return truth.outcome_name or str(truth.outcome)
 
 
-def table_lines(done: Sequence[Monitored], out: str | Path) -> list[str]:
+def table_lines(done: Sequence[Monitored], out: str | Path, failed: Sequence[TrialProblem] = ()) -> list[str]:
     """The lines of the table ``taskmon monitor`` and ``taskmon demo`` print: verdict against ground truth
-    per trial, degraded health notes, and where the reports are."""
+    per trial (a trial that failed to load or monitor as ``FAILED (stage)``), degraded health notes, and
+    where the reports are."""
     rows = [("trial", "verdict", "action", "onset", "truth")]
     for m in done:
         r = m.report
         rows.append((m.folder.name, r.verdict, r.failed_action or "-",
                      "-" if r.onset is None else f"{r.onset:.2f} s", _ground_truth(r)))
+    for problem in failed:
+        rows.append((Path(problem.trial).name, f"FAILED ({problem.stage})", "-", "-", "-"))
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     lines = ["  " + "  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
     lines += [f"  note: {m.folder.name}: degraded {', '.join(m.report.health.degraded)}" for m in done

@@ -49,6 +49,7 @@ from taskmon.metrics.anomaly import (
 from taskmon.monitor.offline import monitor_trial
 from taskmon.pipeline.batch import trial_paths
 from taskmon.pipeline.models import Models, load_models
+from taskmon.pipeline.problems import TrialProblem, attempt
 from taskmon.task.model import TaskModel
 from taskmon.trial.layouts import load_trial
 from taskmon.trial.trial import Trial
@@ -74,6 +75,7 @@ class Collected:
     raw: dict[str, list[np.ndarray]] = field(default_factory=dict)
     failure_modes: list[str | None] = field(default_factory=list)  # the labelled outcome name of failed trials
     named: list[str] = field(default_factory=list)  # the report's verdict of each trial
+    skipped: list[TrialProblem] = field(default_factory=list)  # trials that failed to load or monitor
 
     def add(self, name: str, times: np.ndarray, labels: np.ndarray, failed: bool, verdict_failed: bool,
             normalised: dict[str, np.ndarray], raw: dict[str, np.ndarray], failure_mode: str | None = None,
@@ -91,47 +93,60 @@ class Collected:
 
 
 def collect(task: TaskModel, models: Models, paths: Sequence[Path],
-            progress: bool = True) -> tuple[Collected, list[Trial]]:
-    """Monitor each trial and keep its per-frame scores; returns them and the loaded trials."""
+            progress: bool = True, fail_fast: bool = False) -> tuple[Collected, list[Trial]]:
+    """Monitor each trial and keep its per-frame scores; returns them and the loaded trials.
+
+    A trial that fails to load or monitor is skipped and listed in ``Collected.skipped``
+    (``fail_fast``: raise instead).
+    """
     from tqdm import tqdm
 
     names = [d.instance_name for d in models.detectors]
     out = Collected(names)
     trials: list[Trial] = []
     for path in tqdm(paths, desc="eval", unit="trial", disable=not progress, file=sys.stderr):
-        trial = load_trial(path)
-        if trial.actions is None and models.action_predictor is not None:
-            from taskmon.tracking.predictor import fill_missing_timeline
-
-            fill_missing_timeline(trial, models.action_predictor)
-        n = trial.n_frames
-        norm = {k: np.full(n, np.nan) for k in [*names, FUSED]}
-        raw = {k: np.full(n, np.nan) for k in [*names, FUSED]}
-
-        def on_frame(verdict: Any, norm: dict = norm, raw: dict = raw, n: int = n) -> None:
-            i = int(verdict.index)
-            if not 0 <= i < n:
-                return
-            norm[FUSED][i] = verdict.fused
-            raw[FUSED][i] = verdict.fused
-            for name, score in verdict.scores.items():
-                if name in norm and score is not None:
-                    norm[name][i] = score.normalised
-                    raw[name][i] = score.value
-
-        log.debug("evaluating %s", path)
-        report = monitor_trial(task, models.detectors, trial, expected_durations=models.expected_durations,
-                               on_frame=on_frame)
-        labels = trial.labels.frame_mask(n)
-        is_nominal = trial.labels.is_nominal
-        failed = bool(labels.any()) if is_nominal is None else not is_nominal
-        if failed and not labels.any():
-            labels = np.ones(n, dtype=bool)  # a failed trial without frame ranges: every frame counts
-        mode = trial.labels.outcome_name or (f"outcome {trial.labels.outcome}" if trial.labels.outcome else None)
-        out.add(trial.name, trial.frame_times.copy(), labels, failed, report.verdict not in (NOMINAL, UNMONITORED),
-                norm, raw, failure_mode=mode or "unnamed failure", named=report.verdict)
-        trials.append(trial)
+        trial = attempt(path, "load", lambda path=path: load_trial(path), out.skipped, fail_fast)
+        if trial is None:
+            continue
+        if attempt(path, "monitor", lambda trial=trial: _collect_one(task, models, trial, out), out.skipped,
+                   fail_fast):
+            trials.append(trial)
     return out, trials
+
+
+def _collect_one(task: TaskModel, models: Models, trial: Trial, out: Collected) -> bool:
+    names = out.names
+    if trial.actions is None and models.action_predictor is not None:
+        from taskmon.tracking.predictor import fill_missing_timeline
+
+        fill_missing_timeline(trial, models.action_predictor)
+    n = trial.n_frames
+    norm = {k: np.full(n, np.nan) for k in [*names, FUSED]}
+    raw = {k: np.full(n, np.nan) for k in [*names, FUSED]}
+
+    def on_frame(verdict: Any, norm: dict = norm, raw: dict = raw, n: int = n) -> None:
+        i = int(verdict.index)
+        if not 0 <= i < n:
+            return
+        norm[FUSED][i] = verdict.fused
+        raw[FUSED][i] = verdict.fused
+        for name, score in verdict.scores.items():
+            if name in norm and score is not None:
+                norm[name][i] = score.normalised
+                raw[name][i] = score.value
+
+    log.debug("evaluating %s", trial.name)
+    report = monitor_trial(task, models.detectors, trial, expected_durations=models.expected_durations,
+                           on_frame=on_frame)
+    labels = trial.labels.frame_mask(n)
+    is_nominal = trial.labels.is_nominal
+    failed = bool(labels.any()) if is_nominal is None else not is_nominal
+    if failed and not labels.any():
+        labels = np.ones(n, dtype=bool)  # a failed trial without frame ranges: every frame counts
+    mode = trial.labels.outcome_name or (f"outcome {trial.labels.outcome}" if trial.labels.outcome else None)
+    out.add(trial.name, trial.frame_times.copy(), labels, failed, report.verdict not in (NOMINAL, UNMONITORED),
+            norm, raw, failure_mode=mode or "unnamed failure", named=report.verdict)
+    return True
 
 
 def compute_metrics(data: Collected) -> dict[str, dict[str, Any]]:
@@ -284,6 +299,7 @@ class Evaluation:
     out: Path
     split: str | None
     n_trials: int
+    failed: list[TrialProblem] = field(default_factory=list)  # trials skipped: they failed to load or monitor
 
     @property
     def metrics_path(self) -> Path:
@@ -292,7 +308,7 @@ class Evaluation:
 
 def evaluate_task(task: TaskModel, trials_dir: str | Path, models_dir: str | Path, out: str | Path, *,
                   split: str | None = None, detectors: Sequence[str] | None = None,
-                  progress: bool = True) -> Evaluation:
+                  progress: bool = True, fail_fast: bool = False) -> Evaluation:
     """Monitor the labelled trials of ``trials_dir`` with the fitted models and write the metrics to ``out``.
 
     ``split``: the split of split.json to evaluate (default: ``test`` when
@@ -308,7 +324,10 @@ def evaluate_task(task: TaskModel, trials_dir: str | Path, models_dir: str | Pat
     paths = trial_paths([trials_dir], split)
     if not paths:
         raise TaskmonError(f"{trials_dir}: no trials found" + (f" in split {split!r}" if split else ""))
-    data, trials = collect(task, models, paths, progress=progress)
+    data, trials = collect(task, models, paths, progress=progress, fail_fast=fail_fast)
+    if not data.trials:
+        raise TaskmonError(f"{trials_dir}: none of the {len(paths)} trials could be evaluated: "
+                           + "; ".join(p.line() for p in data.skipped[:3]))
     metrics = compute_metrics(data)
     for detector in models.detectors:
         try:
@@ -324,7 +343,8 @@ def evaluate_task(task: TaskModel, trials_dir: str | Path, models_dir: str | Pat
                "n_trials": len(data.trials), "n_failed_trials": int(sum(data.failed)),
                "n_frames": int(sum(len(lab) for lab in data.labels)),
                "n_anomalous_frames": int(sum(int(lab.sum()) for lab in data.labels)),
-               "detectors": list(data.names), "plots": plots, **metrics}
+               "detectors": list(data.names), "plots": plots,
+               "failed_trials": [p.to_json() for p in data.skipped], **metrics}
     write_text(out / METRICS_FILE, json.dumps(_json_safe(summary), indent=1))
     arrays: dict[str, np.ndarray] = {"labels": np.concatenate(data.labels), "trial_names": np.array(data.trials),
                                      "trial_index": np.concatenate([np.full(len(lab), i) for i, lab in
@@ -334,7 +354,8 @@ def evaluate_task(task: TaskModel, trials_dir: str | Path, models_dir: str | Pat
         arrays[f"raw/{key}"] = np.concatenate(data.raw[key])
     write_with(out / SCORES_FILE, lambda tmp: np.savez_compressed(tmp, **arrays))
     log.debug("wrote %s and %s", out / METRICS_FILE, out / SCORES_FILE)
-    return Evaluation(metrics=metrics, summary=summary, out=out, split=split, n_trials=len(data.trials))
+    return Evaluation(metrics=metrics, summary=summary, out=out, split=split, n_trials=len(data.trials),
+                      failed=list(data.skipped))
 
 
 def observable_modes(task: TaskModel, detectors: Sequence[Detector]) -> set[str]:

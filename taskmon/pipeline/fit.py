@@ -37,9 +37,10 @@ from taskmon.detectors.discovery import build_detectors
 from taskmon.errors import PluginError, TaskmonError, TrialError
 from taskmon.features.store import shared_features
 from taskmon.pipeline.models import prepare_models_dir, write_models
+from taskmon.pipeline.problems import TrialProblem, load_each
 from taskmon.task.model import DetectorSpec, TaskModel
 from taskmon.tracking.durations import expected_durations
-from taskmon.trial.layouts import load_trials, read_split
+from taskmon.trial.layouts import find_trials, read_split
 from taskmon.trial.trial import Trial
 
 log = logging.getLogger(__name__)
@@ -53,6 +54,7 @@ class FitData:
     labelled_train: list[Trial]  # train + val, nominal and failures, for detectors that learn from failures
     calibration: list[Trial]
     notes: list[str] = field(default_factory=list)
+    skipped: list[TrialProblem] = field(default_factory=list)  # trials that failed to load, left out
 
 
 @dataclass
@@ -78,16 +80,21 @@ def is_nominal(trial: Trial) -> bool:
     return trial.labels.is_nominal is not False
 
 
-def select_trials(folder: str | Path) -> FitData:
-    """Load the trials of ``folder`` and give each its role (see the module docstring)."""
+def select_trials(folder: str | Path, fail_fast: bool = False) -> FitData:
+    """Load the trials of ``folder`` and give each its role (see the module docstring).
+
+    A trial that fails to load is reported and left out (``FitData.skipped``);
+    ``fail_fast`` raises instead.
+    """
     folder = Path(folder)
     splits = read_split(folder)
     notes: list[str] = []
+    skipped: list[TrialProblem] = []
     if splits is not None:
-        train = load_trials(folder, "train")
-        val = load_trials(folder, "val") if splits.get("val") else []
+        train = load_each(find_trials(folder, "train"), skipped, fail_fast)
+        val = load_each(find_trials(folder, "val"), skipped, fail_fast) if splits.get("val") else []
     else:
-        train, val = load_trials(folder), []
+        train, val = load_each(find_trials(folder), skipped, fail_fast), []
         notes.append("no split.json: every trial is used, labels decide what is nominal")
     unlabelled = [t.name for t in train + val if t.labels.is_nominal is None]
     if unlabelled:
@@ -100,7 +107,7 @@ def select_trials(folder: str | Path) -> FitData:
     calibration = nominal_val or nominal_train
     if not nominal_val:
         notes.append("thresholds calibrated on the nominal training trials (no nominal val trials)")
-    return FitData(nominal_train, train + val, calibration, notes)
+    return FitData(nominal_train, train + val, calibration, notes, skipped)
 
 
 class _ProgressBar:
@@ -222,7 +229,7 @@ def detectors_for(task: TaskModel, only: Sequence[str] | None = None) -> tuple[T
 def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
              detectors: Sequence[Detector] | None = None, target_fpr: float = DEFAULT_TARGET_FPR,
              action_predictor: str | None = None, progress: bool = True,
-             data: FitData | None = None) -> FitResult:
+             data: FitData | None = None, fail_fast: bool = False) -> FitResult:
     """Fit and calibrate detectors on the trials of ``trials_dir`` and write the models folder ``out``.
 
     ``detectors``: built detectors to fit (default: every detector the task
@@ -230,7 +237,8 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
     ``taskmon.action_predictors`` to train for trials without an action
     timeline. ``data``: the trials of ``trials_dir`` already chosen by
     :func:`select_trials` (not to load them twice). Notes and warnings are
-    logged and returned in the result.
+    logged and returned in the result. A trial that fails to load is left out
+    and listed in ``result.data.skipped`` (``fail_fast``: raise instead).
     """
     if not 0.0 <= target_fpr < 1.0:
         raise TaskmonError(f"target_fpr must be in [0, 1), got {target_fpr}")
@@ -239,7 +247,7 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
         raise PluginError(f"task {task.task!r}: no detectors to fit")
     folder = prepare_models_dir(out)
     if data is None:
-        data = select_trials(trials_dir)
+        data = select_trials(trials_dir, fail_fast=fail_fast)
     notes = list(data.notes)
     warnings: list[str] = []
     for note in data.notes:

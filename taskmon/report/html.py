@@ -306,7 +306,7 @@ def key_frames_html(report: Report, trial: Trial | None, t0: float) -> str:
 
 # -- text sections --------------------------------------------------------------------------------
 def _verdict_badge(verdict: str) -> str:
-    colour = OK if verdict == NOMINAL else FAIL
+    colour = OK if verdict == NOMINAL else "#8a8a8a" if verdict in ("unmonitored", "not monitored") else FAIL
     return f'<span class="badge" style="background:{colour}">{esc(verdict)}</span>'
 
 
@@ -498,15 +498,19 @@ def _short(text: str, limit: int = 160) -> str:
     return text[: cut + 1] if cut > 40 else text[: limit - 1].rstrip() + "…"
 
 
-def write_index(reports: Sequence[tuple[Report, str | Path]], out_dir: str | Path) -> Path:
-    """Write ``out_dir/index.html``: one row per trial with its verdict, linking to each report."""
+def write_index(reports: Sequence[tuple[Report, str | Path]], out_dir: str | Path,
+                failed: Sequence[tuple[str, str]] = ()) -> Path:
+    """Write ``out_dir/index.html``: one row per trial with its verdict, linking to each report.
+
+    ``failed``: (trial, reason) of trials that could not be monitored; each gets a row saying why.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    failed = 0
+    failed_count = 0
     agree = known = 0
     for report, link in reports:
-        failed += report.verdict != NOMINAL
+        failed_count += report.verdict != NOMINAL
         gt = report.ground_truth
         truth = ""
         if gt is not None and (gt.outcome is not None or gt.anomalies):
@@ -524,8 +528,13 @@ def write_index(reports: Sequence[tuple[Report, str | Path]], out_dir: str | Pat
                     f"<td>{esc(report.task)}</td><td>{_verdict_badge(report.verdict)}</td>"
                     f"<td>{esc(report.failed_action or '–')}</td><td>{onset}</td><td>{report.confidence:.0%}</td>"
                     f"<td>{truth}</td><td>{esc(_short(report.summary))}</td></tr>")
+    for trial, reason in failed:
+        rows.append(f"<tr class='failrow'><td>{esc(trial)}</td><td></td><td>{_verdict_badge('not monitored')}</td>"
+                    f"<td>–</td><td>–</td><td>–</td><td></td><td>{esc(_short(reason))}</td></tr>")
     agreement = f" · verdict agrees with the ground truth in {agree}/{known}" if known else ""
-    body = (f"<h1>taskmon reports</h1><p class='meta'>{len(reports)} trials, {failed} with a failure{agreement}</p>"
+    broken = f" · {len(failed)} could not be monitored" if failed else ""
+    body = (f"<h1>taskmon reports</h1><p class='meta'>{len(reports)} trials, {failed_count} with a "
+            f"failure{agreement}{broken}</p>"
             "<table><thead><tr><th>trial</th><th>task</th><th>verdict</th><th>failed action</th><th>onset</th>"
             "<th>confidence</th><th>ground truth</th><th>summary</th></tr></thead><tbody>"
             + "".join(rows) + "</tbody></table>")
