@@ -15,6 +15,7 @@ import numpy as np
 
 from taskmon.errors import TaskModelError
 from taskmon.task import TaskModel, load_task
+from taskmon.tracking.durations import frame_period
 from taskmon.trial.layouts import layout_of, load_trial
 from taskmon.trial.trial import Trial
 
@@ -64,8 +65,8 @@ def describe(trial: Trial, task: TaskModel | None = None) -> list[str]:
                 action = task.action_by_id(action_id)
                 name = f" {action.name}" if action else " (not in the task)"
             t0 = trial.frame_times[start]
-            t1 = trial.frame_times[end + 1] if end + 1 < trial.n_frames else trial.frame_times[end]
-            lines.append(f"    {action_id}{name}: frames {start}-{end}, {t1 - t0:.2f} s "
+            length = trial.frame_times[end] - t0 + frame_period(trial)  # as expected durations count it
+            lines.append(f"    {action_id}{name}: frames {start}-{end}, {length:.2f} s "
                          f"(from {t0 - trial.frame_times[0]:.2f} s)")
     else:
         lines.append("  actions: none recorded")
