@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
 import os
 import shutil
+import socket
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -101,6 +104,15 @@ def write_with(path: str | Path, writer: Callable[[Path], Any]) -> Path:
     return path
 
 
+def refuse_non_empty(path: str | Path, replace: bool = False) -> None:
+    """Raise :class:`TaskmonError` when ``path`` is a file, or a non-empty folder and ``replace`` is not set."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise TaskmonError(f"{path}: exists and is not a folder")
+    if path.is_dir() and not replace and any(path.iterdir()):
+        raise TaskmonError(f"{path}: exists and is not empty; pass --force to replace it whole")
+
+
 @contextlib.contextmanager
 def atomic_folder(path: str | Path, replace: bool = False) -> Iterator[Path]:
     """Build a folder under a temporary name beside ``path``; rename it into place when the block succeeds.
@@ -111,10 +123,7 @@ def atomic_folder(path: str | Path, replace: bool = False) -> Iterator[Path]:
     as it was.
     """
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise TaskmonError(f"{path}: exists and is not a folder")
-    if path.is_dir() and any(path.iterdir()) and not replace:
-        raise TaskmonError(f"{path}: exists and is not empty; pass --force to replace it")
+    refuse_non_empty(path, replace)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX + path.name + "-", dir=path.parent))
@@ -132,6 +141,126 @@ def atomic_folder(path: str | Path, replace: bool = False) -> Iterator[Path]:
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         raise _write_error(path, exc) from None
+    except TaskmonError as exc:  # name the final path, not the temporary one nobody will find
+        shutil.rmtree(tmp, ignore_errors=True)
+        if exc.args and isinstance(exc.args[0], str):
+            exc.args = (exc.args[0].replace(str(tmp), str(path)),) + exc.args[1:]
+        raise
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+# -- one run at a time per output folder -------------------------------------------------------------------
+
+LOCK_SUFFIX = ".taskmon-lock"
+
+
+def lock_path(folder: str | Path) -> Path:
+    """The lock file of an output folder: ``.<name>.taskmon-lock`` beside it (it survives the folder's replacement)."""
+    folder = Path(folder).resolve()
+    return folder.parent / f".{folder.name}{LOCK_SUFFIX}"
+
+
+def _holder_text(path: Path) -> str:
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+        return (f"pid {info['pid']} on {info['host']}, running {info['command']!r} since {info['started']}")
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another process (its lock file names no holder yet)"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, owned by someone else
+        return True
+    return True
+
+
+def _take_lock_file(path: Path) -> int:
+    """Open ``path`` and hold an exclusive lock on it; raise TaskmonError naming the holder when it is held."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: a lock file of a live pid is held, of a dead one is stale
+        fcntl = None  # type: ignore[assignment]
+    while True:
+        try:
+            if fcntl is None:  # pragma: no cover
+                if path.exists():
+                    try:
+                        pid = int(json.loads(path.read_text(encoding="utf-8"))["pid"])
+                    except (OSError, ValueError, KeyError, TypeError):
+                        pid = -1
+                    if pid > 0 and _alive(pid):
+                        raise TaskmonError(f"{path.parent}: another taskmon run writes here ({_holder_text(path)}); "
+                                           f"wait for it or remove {path} if that process is gone")
+                    path.unlink(missing_ok=True)
+                return os.open(path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o644)
+            fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
+        except FileExistsError:  # pragma: no cover - another process took the stale lock first
+            continue
+        except OSError as exc:
+            raise _write_error(path, exc) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise TaskmonError(f"{path.parent}: another taskmon run writes here ({_holder_text(path)}); "
+                               f"wait for it to finish") from None
+        try:  # the holder before us may have removed the file between our open and our lock: lock the file there is
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return fd
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def output_lock(folder: str | Path, command: str) -> Iterator[Path]:
+    """Hold the lock of output folder ``folder`` while the block writes it; yields the lock file's path.
+
+    One taskmon run at a time writes an output folder: a second run into
+    the same folder is refused at once with a :class:`TaskmonError` naming
+    the holder (pid, host, command, start time), written as JSON in the
+    lock file ``.<name>.taskmon-lock`` beside the folder (beside, so that
+    replacing the folder whole keeps the lock). The lock is an exclusive
+    ``flock`` on that file, which the kernel drops when its process dies,
+    so the lock file of a killed run is stale and simply taken over. The
+    file is removed when the block ends.
+
+    >>> import tempfile
+    >>> out = Path(tempfile.mkdtemp()) / "trials"
+    >>> with output_lock(out, "taskmon simulate") as lock:
+    ...     try:
+    ...         with output_lock(out, "taskmon simulate"):
+    ...             pass
+    ...     except TaskmonError as err:
+    ...         print("refused:", "another taskmon run writes here" in str(err))
+    refused: True
+    >>> lock.exists()
+    False
+    """
+    path = lock_path(folder)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _write_error(path, exc) from None
+    fd = _take_lock_file(path)
+    try:
+        holder = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
+                  "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        os.ftruncate(fd, 0)
+        os.write(fd, json.dumps(holder).encode("utf-8"))
+        yield path
+    finally:
+        with contextlib.suppress(OSError):
+            path.unlink()  # first, so that a run waiting on this file sees it is gone and takes a new one
+        with contextlib.suppress(ImportError, OSError):
+            import fcntl
+
+            fcntl.flock(fd, fcntl.LOCK_UN)  # also for forked workers that share the descriptor
+        os.close(fd)

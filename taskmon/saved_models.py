@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from taskmon.atomic import write_text, write_with
 from taskmon.errors import ModelFileError
 
 TENSOR_FILE = "tensors.safetensors"
@@ -62,14 +63,20 @@ def json_default(value: Any) -> Any:
 
 def write_marked(folder: str | Path, config_file: str, fmt: str, meta: Mapping[str, Any],
                  tensors: Mapping[str, Any]) -> Path:
-    """Write ``folder/config_file`` (meta plus the format marker) and the marked tensors."""
+    """Write ``folder/config_file`` (meta plus the format marker) and the marked tensors.
+
+    Each file is written atomically (:mod:`taskmon.atomic`), the tensors
+    first: an interrupted save leaves the old model or a complete new one
+    at each path, never a truncated file.
+    """
     from safetensors.numpy import save_file
 
     out = Path(folder)
-    out.mkdir(parents=True, exist_ok=True)
     arrays = {k: as_numpy(v) for k, v in tensors.items()}
-    save_file(arrays, str(out / TENSOR_FILE), metadata={"format": fmt, "type": str(meta.get("type", ""))})
-    (out / config_file).write_text(json.dumps({**meta, "format": fmt}, indent=1, default=json_default))
+    text = json.dumps({**meta, "format": fmt}, indent=1, default=json_default)  # fails before anything is written
+    write_with(out / TENSOR_FILE, lambda tmp: save_file(arrays, str(tmp), metadata={
+        "format": fmt, "type": str(meta.get("type", ""))}))
+    write_text(out / config_file, text)
     return out
 
 
@@ -89,9 +96,8 @@ def read_marked_json(path: Path, fmt: str, version: int, what: str) -> dict[str,
 
 
 def read_marked_tensors(folder: Path, fmt: str) -> dict[str, np.ndarray]:
-    """Read tensors written by :func:`write_marked`; refuse foreign or corrupt files."""
-    from safetensors import SafetensorError, safe_open
-    from safetensors.numpy import load_file
+    """Read tensors written by :func:`write_marked`; refuse foreign, corrupt or truncated files and NaN / Inf values."""
+    from safetensors import safe_open
 
     path = folder / TENSOR_FILE
     if not path.exists():
@@ -100,9 +106,19 @@ def read_marked_tensors(folder: Path, fmt: str) -> dict[str, np.ndarray]:
         with safe_open(str(path), framework="numpy") as f:
             if (f.metadata() or {}).get("format") != fmt:
                 raise ModelFileError(f"{path}: not written by taskmon (refusing to load foreign tensors)")
-        return load_file(str(path))
-    except SafetensorError as exc:
-        raise ModelFileError(f"{path}: corrupt safetensors file ({exc})") from None
+            tensors = {key: f.get_tensor(key) for key in f.keys()}
+    except ModelFileError:
+        raise
+    except Exception as exc:  # the Rust parser raises SafetensorError, numpy ValueError / TypeError on bad dtypes
+        raise ModelFileError(f"{path}: corrupt or truncated safetensors file ({exc})") from None
+    for key, value in tensors.items():
+        if value.dtype.kind in "fc":
+            bad = np.argwhere(~np.isfinite(value))
+            if len(bad):
+                at = tuple(int(v) for v in bad[0])
+                raise ModelFileError(f"{path}: tensor {key!r} holds NaN or infinite values (first at index {at}); "
+                                     f"refit the model")
+    return tensors
 
 
 def check_type_and_version(meta: Mapping[str, Any], path: Path, name: str, version: str, what: str) -> None:

@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from taskmon.atomic import output_lock, refuse_non_empty
 from taskmon.trial.bags import import_bag, load_mapping
 from taskmon.trial.native import write_trial
 
@@ -17,7 +18,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("bag", metavar="BAG", help="the bag file (ROS 1) or bag folder (ROS 2)")
     p.add_argument("--mapping", required=True, metavar="MAPPING",
                    help="mapping YAML, or a bundled mapping name (birl_baxter)")
-    p.add_argument("--out", required=True, metavar="TRIAL_DIR", help="trial folder to write")
+    p.add_argument("--out", required=True, metavar="TRIAL_DIR",
+                   help="trial folder to write; an existing non-empty folder is refused unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing TRIAL_DIR whole (no file of the old trial remains)")
     p.add_argument("--outcome", type=int, default=None, metavar="INT",
                    help="write labels/<trial>.json with this outcome (0 nominal, else a failure mode's class_id); "
                    "a bag does not know whether its trial failed")
@@ -26,15 +30,17 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    mapping = load_mapping(args.mapping)
-    result = import_bag(args.bag, mapping, outcome=args.outcome, task=args.task)
     out = Path(args.out)
-    trial = result.trial
-    trial.name = out.name
-    write_trial(trial, out)
-    (out / "source.json").write_text(json.dumps({"bag": str(Path(args.bag).resolve()), "mapping": str(args.mapping),
-                                                 "time_origin": result.time_origin, "topics": result.topics,
-                                                 "notes": result.notes}, indent=1))
+    with output_lock(out, f"taskmon import-bag {args.bag}"):
+        refuse_non_empty(out, args.force)  # before the bag is read, which may take long
+        mapping = load_mapping(args.mapping)
+        result = import_bag(args.bag, mapping, outcome=args.outcome, task=args.task)
+        trial = result.trial
+        trial.name = out.name
+        source = json.dumps({"bag": str(Path(args.bag).resolve()), "mapping": str(args.mapping),
+                             "time_origin": result.time_origin, "topics": result.topics, "notes": result.notes},
+                            indent=1)
+        write_trial(trial, out, replace=args.force, extra_files={"source.json": source})
     rate = f"{trial.fps:.1f} Hz" if trial.n_frames > 1 else "one frame"
     video = "with video" if trial.has_video else "without video"
     print(f"{out}: {trial.n_frames} frames at {rate} over {trial.duration:.1f} s, {video}; "

@@ -29,7 +29,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--task", required=True, help="task YAML file or bundled task name")
     p.add_argument("--trials", type=int, required=True, metavar="N", help="number of trials")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder; an existing non-empty folder is refused unless --force")
+    p.add_argument("--force", action="store_true", help="replace an existing DIR whole (no old file remains)")
     p.add_argument("--failure-rate", type=float, default=0.5, metavar="R",
                    help="fraction of trials with a failure, the failure modes taking turns (default 0.5)")
     p.add_argument("--size", type=_size, default=None, metavar="WxH",
@@ -46,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
     if args.fps is not None and args.fps <= 0:
         raise TaskmonError(f"--fps must be positive, got {args.fps}")
     summary = simulate_dataset(args.task, args.trials, args.seed, args.out, failure_rate=args.failure_rate,
-                               size=args.size, fps=args.fps, workers=args.workers, progress=not args.json)
+                               size=args.size, fps=args.fps, workers=args.workers, progress=not args.json,
+                               force=args.force)
     if args.json:
         print(json.dumps(summary, indent=1))
     else:

@@ -294,6 +294,9 @@ class Detector(LearnedState, ABC):
         folder = Path(folder)
         meta = read_detector_meta(folder)
         check_type_and_version(meta, folder / CONFIG_FILE, cls.name, cls.version, "detector")
+        if meta.get("task") is not None and meta["task"] != task.task:
+            raise ModelFileError(f"{folder / CONFIG_FILE}: task: fitted for task {meta.get('task')!r}, "
+                                 f"not for task {task.task!r}; refit it for this task")
         detector = cls(task, meta.get("config") or {}, instance_name=meta.get("instance_name"))
         detector.fitted = bool(meta.get("fitted", True))
         if meta.get("calibration"):
@@ -311,6 +314,7 @@ def read_detector_meta(folder: Path) -> dict[str, Any]:
 
 
 def read_tensors(folder: Path) -> dict[str, np.ndarray]:
+    """The detector's saved tensors; a corrupt or truncated file, or a NaN / Inf tensor, is a ModelFileError."""
     return read_marked_tensors(Path(folder), FORMAT)
 
 

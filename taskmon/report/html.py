@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from taskmon.atomic import write_text
 from taskmon.common import NOMINAL
 from taskmon.report.model import ActionReport, Report
 from taskmon.trial.trial import Trial
@@ -484,10 +485,8 @@ def render_html(report: Report, trial: Trial | None = None, base_dir: Path | Non
 def write_html(report: Report, trial: Trial | None, out_dir: str | Path) -> Path:
     """Write ``out_dir/report.html`` (self-contained) and return its path."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     path = out / "report.html"
-    path.write_text(render_html(report, trial, base_dir=out), encoding="utf-8")
-    return path
+    return write_text(path, render_html(report, trial, base_dir=out))
 
 
 def _short(text: str, limit: int = 160) -> str:
@@ -501,7 +500,6 @@ def _short(text: str, limit: int = 160) -> str:
 def write_index(reports: Sequence[tuple[Report, str | Path]], out_dir: str | Path) -> Path:
     """Write ``out_dir/index.html``: one row per trial with its verdict, linking to each report."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     rows = []
     failed = 0
     agree = known = 0
@@ -529,7 +527,5 @@ def write_index(reports: Sequence[tuple[Report, str | Path]], out_dir: str | Pat
             "<table><thead><tr><th>trial</th><th>task</th><th>verdict</th><th>failed action</th><th>onset</th>"
             "<th>confidence</th><th>ground truth</th><th>summary</th></tr></thead><tbody>"
             + "".join(rows) + "</tbody></table>")
-    path = out / "index.html"
-    path.write_text(f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"/><title>taskmon reports</title>'
-                    f"<style>{CSS}</style></head><body>{body}</body></html>\n", encoding="utf-8")
-    return path
+    return write_text(out / "index.html", '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"/>'
+                      f"<title>taskmon reports</title><style>{CSS}</style></head><body>{body}</body></html>\n")

@@ -15,9 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
+from taskmon.atomic import write_with
 from taskmon.common import NOMINAL
 from taskmon.errors import TrialError
 from taskmon.report.model import Report
+from taskmon.trial.native import check_video_written
 from taskmon.trial.trial import Trial
 
 _BG = (40, 40, 40)
@@ -55,7 +57,6 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
     from taskmon.report.html import DETECTOR_COLOURS, action_colours
 
     out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
     n = trial.n_frames
     if n == 0:
         raise TrialError(f"trial {trial.name!r} has no frames: nothing to annotate")
@@ -72,9 +73,6 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
     strip = 28
     h = h_img + banner + strip
     w, h = w + w % 2, h + h % 2
-    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
-    if not writer.isOpened():
-        raise TrialError(f"{out}: OpenCV cannot write an mp4v video here")
     times = trial.frame_times
     t0, t1 = float(times[0]), float(times[-1])
     fused, scores, known = _timeline_lookup(report, times)
@@ -91,44 +89,51 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
         if a.verdict != NOMINAL:
             cv2.rectangle(strip_img, (x0, 4), (max(x1, x0 + 1), strip - 5), (40, 40, 214), 2)
     font = cv2.FONT_HERSHEY_SIMPLEX
-    try:
-        for i in range(n):
-            canvas = np.full((h, w, 3), _BG, dtype=np.uint8)
-            if trial.frames is not None:
-                image = cv2.cvtColor(np.asarray(trial.frames[i], dtype=np.uint8), cv2.COLOR_RGB2BGR)
-                canvas[banner:banner + h_img, :w] = cv2.resize(image, (w, h_img))
-            t = float(times[i])
-            k = int(frame_action[i])
-            action = report.actions[k] if k >= 0 else None
-            failed_now = action is not None and action.verdict != NOMINAL and action.onset is not None \
-                and t + 1e-9 >= action.onset
-            verdict = action.verdict if failed_now else NOMINAL  # type: ignore[union-attr]
-            name = action.name if action is not None else "no action"
-            cv2.putText(canvas, f"t={t - t0:6.2f}s  {name}", (8, 22), font, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
-            badge = (40, 40, 214) if failed_now else (143, 157, 42)
-            text = verdict.upper() if failed_now else "nominal"
-            (tw, _), _ = cv2.getTextSize(text, font, 0.6, 2)
-            cv2.rectangle(canvas, (w - tw - 18, 6), (w - 6, 30), badge, -1)
-            cv2.putText(canvas, text, (w - tw - 12, 24), font, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
-            value = fused[i] if known[i] else float("nan")
-            cv2.putText(canvas, f"fused {value:5.2f}" if math.isfinite(value) else "fused  -", (8, 40), font, 0.45,
-                        (220, 220, 220), 1, cv2.LINE_AA)
-            bar_x, bar_w = 190, w - 200
-            for j, det in enumerate(detectors):
-                y = 48 + 20 * j
-                v = scores[det][i] if known[i] else float("nan")
-                cv2.putText(canvas, det[:22], (8, y + 12), font, 0.42, (230, 230, 230), 1, cv2.LINE_AA)
-                cv2.rectangle(canvas, (bar_x, y + 2), (bar_x + bar_w, y + 14), (70, 70, 70), -1)
-                if math.isfinite(v):
-                    frac = min(max(v, 0.0), 2.0) / 2.0  # bar spans 0..2, threshold (1) in the middle
-                    colour = (40, 40, 214) if v >= 1.0 else det_colours[det]
-                    cv2.rectangle(canvas, (bar_x, y + 2), (bar_x + int(frac * bar_w), y + 14), colour, -1)
-                xt = bar_x + bar_w // 2
-                cv2.line(canvas, (xt, y), (xt, y + 16), (255, 255, 255), 1)
-            canvas[h - strip:h - strip + strip_img.shape[0]] = strip_img
-            xc = int((t - t0) / span * (w - 1))
-            cv2.line(canvas, (xc, h - strip), (xc, h - 1), (255, 255, 255), 2)
-            writer.write(canvas)
-    finally:
-        writer.release()
-    return out
+
+    def draw(tmp: Path) -> None:
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
+        if not writer.isOpened():
+            raise TrialError(f"{out}: OpenCV cannot write an mp4v video here")
+        try:
+            for i in range(n):
+                canvas = np.full((h, w, 3), _BG, dtype=np.uint8)
+                if trial.frames is not None:
+                    image = cv2.cvtColor(np.asarray(trial.frames[i], dtype=np.uint8), cv2.COLOR_RGB2BGR)
+                    canvas[banner:banner + h_img, :w] = cv2.resize(image, (w, h_img))
+                t = float(times[i])
+                k = int(frame_action[i])
+                action = report.actions[k] if k >= 0 else None
+                failed_now = action is not None and action.verdict != NOMINAL and action.onset is not None \
+                    and t + 1e-9 >= action.onset
+                verdict = action.verdict if failed_now else NOMINAL  # type: ignore[union-attr]
+                name = action.name if action is not None else "no action"
+                cv2.putText(canvas, f"t={t - t0:6.2f}s  {name}", (8, 22), font, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
+                badge = (40, 40, 214) if failed_now else (143, 157, 42)
+                text = verdict.upper() if failed_now else "nominal"
+                (tw, _), _ = cv2.getTextSize(text, font, 0.6, 2)
+                cv2.rectangle(canvas, (w - tw - 18, 6), (w - 6, 30), badge, -1)
+                cv2.putText(canvas, text, (w - tw - 12, 24), font, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
+                value = fused[i] if known[i] else float("nan")
+                cv2.putText(canvas, f"fused {value:5.2f}" if math.isfinite(value) else "fused  -", (8, 40), font, 0.45,
+                            (220, 220, 220), 1, cv2.LINE_AA)
+                bar_x, bar_w = 190, w - 200
+                for j, det in enumerate(detectors):
+                    y = 48 + 20 * j
+                    v = scores[det][i] if known[i] else float("nan")
+                    cv2.putText(canvas, det[:22], (8, y + 12), font, 0.42, (230, 230, 230), 1, cv2.LINE_AA)
+                    cv2.rectangle(canvas, (bar_x, y + 2), (bar_x + bar_w, y + 14), (70, 70, 70), -1)
+                    if math.isfinite(v):
+                        frac = min(max(v, 0.0), 2.0) / 2.0  # bar spans 0..2, threshold (1) in the middle
+                        colour = (40, 40, 214) if v >= 1.0 else det_colours[det]
+                        cv2.rectangle(canvas, (bar_x, y + 2), (bar_x + int(frac * bar_w), y + 14), colour, -1)
+                    xt = bar_x + bar_w // 2
+                    cv2.line(canvas, (xt, y), (xt, y + 16), (255, 255, 255), 1)
+                canvas[h - strip:h - strip + strip_img.shape[0]] = strip_img
+                xc = int((t - t0) / span * (w - 1))
+                cv2.line(canvas, (xc, h - strip), (xc, h - 1), (255, 255, 255), 2)
+                writer.write(canvas)
+        finally:
+            writer.release()
+        check_video_written(tmp, n, shown_as=out)
+
+    return write_with(out, draw)

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from taskmon.atomic import atomic_folder, output_lock
 from taskmon.errors import TaskmonError
 from taskmon.robot.camera import intrinsics_matrix
 from taskmon.robot.model import RobotModel
@@ -180,15 +181,35 @@ def _write_one(job: tuple) -> tuple[str, str, int]:
 def simulate_dataset(task: TaskModel | str | Path, n: int, seed: int, out: str | Path,
                      failure_rate: float = DEFAULT_FAILURE_RATE,
                      size: tuple[int, int] | None = None, fps: float | None = None, workers: int | None = None,
-                     progress: bool = False) -> dict:
-    """Write ``n`` trial folders and ``split.json`` under ``out``; returns a summary (outcome counts, frames)."""
+                     progress: bool = False, force: bool = False) -> dict:
+    """Write ``n`` trial folders and ``split.json`` under ``out``; returns a summary (outcome counts, frames).
+
+    ``out`` is written whole under a temporary name and renamed into place
+    when every trial is written, while holding ``out``'s lock
+    (:func:`taskmon.atomic.output_lock`: a second run into the same folder
+    is refused). An existing non-empty ``out`` is refused unless ``force``,
+    which replaces it whole.
+    """
     task_model = _task(task)
     scenario_of(task_model)
     if n < 1:
         raise TaskmonError(f"--trials must be at least 1, got {n}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     outcomes = plan_outcomes(task_model, n, seed, failure_rate)
+    with output_lock(out, f"taskmon simulate --task {task_model.task} --trials {n} --seed {seed}"):
+        with atomic_folder(out, replace=force) as tmp:
+            results, split = _write_dataset(task_model, outcomes, seed, tmp, size, fps, workers, progress)
+    counts: dict[str, int] = {}
+    for _, outcome, _ in results:
+        counts[outcome] = counts.get(outcome, 0) + 1
+    return {"trials": n, "frames": int(sum(r[2] for r in results)), "outcomes": counts,
+            "split": {k: len(v) for k, v in split.items()}, "out": str(out)}
+
+
+def _write_dataset(task_model: TaskModel, outcomes: list[str | None], seed: int, out: Path,
+                   size: tuple[int, int] | None, fps: float | None, workers: int | None,
+                   progress: bool) -> tuple[list[tuple[str, str, int]], dict[str, list[str]]]:
+    n = len(outcomes)
     source = task_path(task_model)
     task_ref: TaskModel | str = str(source) if source is not None else task_model
     jobs = [(task_ref, i, seed, outcomes[i], size, fps, str(out)) for i in range(n)]
@@ -218,8 +239,4 @@ def simulate_dataset(task: TaskModel | str | Path, n: int, seed: int, out: str |
     names = [r[0] for r in results]
     split = make_split(names, outcomes, seed)
     (out / "split.json").write_text(json.dumps(split, indent=1))
-    counts: dict[str, int] = {}
-    for _, outcome, _ in results:
-        counts[outcome] = counts.get(outcome, 0) + 1
-    return {"trials": n, "frames": int(sum(r[2] for r in results)), "outcomes": counts,
-            "split": {k: len(v) for k, v in split.items()}, "out": str(out)}
+    return results, split

@@ -9,7 +9,9 @@ every cross-check problem) back to the line and column a user can jump to.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -23,10 +25,119 @@ from taskmon.task.model import TaskModel
 PathKey = tuple[Any, ...]
 Position = tuple[int, int]  # 1-based line, column
 
+#: Defaults of the YAML resource limits, far above any real task or mapping file.
+MAX_ALIASES = 10_000
+MAX_BYTES = 5_000_000
+MAX_ALIASES_ENV = "TASKMON_YAML_MAX_ALIASES"
+MAX_BYTES_ENV = "TASKMON_YAML_MAX_BYTES"
+
+
+@dataclass(frozen=True)
+class YamlLimits:
+    """How much a YAML file may ask of the loader.
+
+    ``max_aliases``: alias uses, each node an alias brings in counted once
+    (``*a`` of a scalar is one use; of a list of three scalars, four), so a
+    "billion laughs" file of nested aliases is refused while it is composed,
+    before anything is expanded. ``max_bytes``: the file's size in bytes.
+    """
+
+    max_aliases: int = MAX_ALIASES
+    max_bytes: int = MAX_BYTES
+
+
+def _env_limit(name: str, default: int) -> int:
+    text = os.environ.get(name)
+    if text is None or not text.strip():
+        return default
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise TaskmonError(f"environment variable {name}: expected a positive whole number, got {text!r}")
+    return value
+
+
+def yaml_limits(max_aliases: int | None = None, max_bytes: int | None = None) -> YamlLimits:
+    """The limits to use: the arguments given, else ``TASKMON_YAML_MAX_ALIASES`` / ``TASKMON_YAML_MAX_BYTES``,
+    else the defaults (10,000 alias uses, 5 MB)."""
+    return YamlLimits(max_aliases if max_aliases is not None else _env_limit(MAX_ALIASES_ENV, MAX_ALIASES),
+                      max_bytes if max_bytes is not None else _env_limit(MAX_BYTES_ENV, MAX_BYTES))
+
+
+class _TooMuchYaml(Exception):
+    def __init__(self, message: str, mark: yaml.Mark | None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.mark = mark
+
+
+class _LimitedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader that counts what aliases would expand to while it composes the node tree.
+
+    Each node's expanded size (itself plus everything under it, aliases
+    included) is known when it is composed; an alias adds its target's size
+    to the total, so the count is exact and costs O(1) per event, and the
+    tree itself keeps aliases shared (never expanded).
+    """
+
+    def __init__(self, stream: str, max_aliases: int) -> None:
+        super().__init__(stream)
+        self._max_aliases = max_aliases
+        self._alias_uses = 0
+        self._sizes: dict[int, int] = {}  # id(node) -> expanded size
+        self._open: list[int] = []  # running sizes of the collections being composed
+
+    def compose_node(self, parent: yaml.Node | None, index: object) -> yaml.Node:  # type: ignore[override]
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            target = self.anchors.get(event.anchor)
+            if target is not None:
+                if isinstance(target, yaml.CollectionNode) and id(target) not in self._sizes:  # still open
+                    raise _TooMuchYaml(f"recursive YAML alias *{event.anchor} (refers to a node that contains it)",
+                                       event.start_mark)
+                size = self._sizes.get(id(target), 1)
+                self._alias_uses += size
+                if self._open:
+                    self._open[-1] += size
+                if self._alias_uses > self._max_aliases:
+                    raise _TooMuchYaml(f"too many YAML aliases: expanding them would take more than "
+                                       f"{self._max_aliases} alias uses (set {MAX_ALIASES_ENV} to allow more)", event.start_mark)
+        return super().compose_node(parent, index)
+
+    def compose_scalar_node(self, anchor: str | None) -> yaml.Node:  # type: ignore[override]
+        node = super().compose_scalar_node(anchor)
+        if self._open:
+            self._open[-1] += 1
+        return node
+
+    def _collection(self, compose: Callable[[str | None], yaml.Node], anchor: str | None) -> yaml.Node:
+        self._open.append(1)
+        try:
+            node = compose(anchor)
+        finally:
+            size = self._open.pop()
+        self._sizes[id(node)] = size
+        if self._open:
+            self._open[-1] += size
+        return node
+
+    def compose_sequence_node(self, anchor: str | None) -> yaml.Node:  # type: ignore[override]
+        return self._collection(super().compose_sequence_node, anchor)
+
+    def compose_mapping_node(self, anchor: str | None) -> yaml.Node:  # type: ignore[override]
+        return self._collection(super().compose_mapping_node, anchor)
+
 
 def _positions(node: yaml.Node, path: PathKey, out: dict[PathKey, Position], keys: dict[PathKey, Position],
-               duplicates: list[tuple[PathKey, Position]]) -> None:
+               duplicates: list[tuple[PathKey, Position]], seen_nodes: set[int] | None = None) -> None:
+    """Map each field path to its position; a node reached again through an alias is not walked again."""
     out[path] = (node.start_mark.line + 1, node.start_mark.column + 1)
+    seen_nodes = set() if seen_nodes is None else seen_nodes
+    if id(node) in seen_nodes:
+        return
+    seen_nodes.add(id(node))
     if isinstance(node, yaml.MappingNode):
         seen: set[Any] = set()
         for key_node, value_node in node.value:
@@ -36,10 +147,10 @@ def _positions(node: yaml.Node, path: PathKey, out: dict[PathKey, Position], key
                 duplicates.append((child, (key_node.start_mark.line + 1, key_node.start_mark.column + 1)))
             seen.add(key)
             keys[child] = (key_node.start_mark.line + 1, key_node.start_mark.column + 1)
-            _positions(value_node, child, out, keys, duplicates)
+            _positions(value_node, child, out, keys, duplicates, seen_nodes)
     elif isinstance(node, yaml.SequenceNode):
         for i, item in enumerate(node.value):
-            _positions(item, path + (i,), out, keys, duplicates)
+            _positions(item, path + (i,), out, keys, duplicates, seen_nodes)
 
 
 def format_path(path: Sequence[Any]) -> str:
@@ -125,17 +236,27 @@ Checks = Callable[[Any], list[tuple[tuple[Any, ...], str]]]
 
 
 def parse_positioned(text: str, file: str, model: type[ModelT], error_type: type[TaskmonError],
-                     schema_name: str, checks: Checks | None = None) -> tuple[ModelT, _Locator]:
+                     schema_name: str, checks: Checks | None = None,
+                     limits: YamlLimits | None = None) -> tuple[ModelT, _Locator]:
     """Parse YAML text into ``model``; every problem is raised as ``error_type`` at ``file:line:col``.
 
     Shared by task YAMLs and ROS bag mappings so both report errors the same way. ``checks``
     returns (field path, message) for cross-field problems of a validated model. The returned
     locator maps a field path to its position, for errors found later (a topic the bag lacks).
+    ``limits`` (default :func:`yaml_limits`) bound the text's size and its alias expansion.
     """
     what = "a task" if schema_name == "task" else f"a {schema_name}"
+    limits = limits or yaml_limits()
+    if len(text) > limits.max_bytes or len(text.encode("utf-8", "surrogatepass")) > limits.max_bytes:
+        raise error_type("", [_too_big(file, len(text.encode("utf-8", "surrogatepass")), limits)])
+    loader = _LimitedLoader(text, limits.max_aliases)
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.load(text, Loader=yaml.SafeLoader)
+        node = loader.get_single_node()
+        data = loader.construct_document(node) if node is not None else None
+    except _TooMuchYaml as exc:
+        mark = exc.mark
+        raise error_type("", [Problem(message=exc.message, file=file, line=mark.line + 1 if mark else None,
+                                      column=mark.column + 1 if mark else None)]) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         reason = getattr(exc, "problem", None) or str(exc)
@@ -144,6 +265,8 @@ def parse_positioned(text: str, file: str, model: type[ModelT], error_type: type
         raise error_type("", [problem]) from None
     except (ValueError, TypeError, RecursionError) as exc:  # e.g. unhashable keys in odd YAML
         raise error_type("", [Problem(message=f"not valid YAML: {exc}", file=file)]) from None
+    finally:
+        loader.dispose()
     if node is None or data is None:
         raise error_type("", [Problem(message=f"the file is empty; expected {what} mapping", file=file)])
     if not isinstance(data, dict):
@@ -170,22 +293,47 @@ def parse_positioned(text: str, file: str, model: type[ModelT], error_type: type
     return parsed, locate
 
 
-def parse_task(text: str, file: str = "<string>") -> TaskModel:
-    """Parse and validate task YAML text; raise :class:`TaskModelError` listing every problem."""
-    task, _ = parse_positioned(text, file, TaskModel, TaskModelError, "task", check_task)
+def _too_big(file: str, size: int, limits: YamlLimits) -> Problem:
+    return Problem(message=f"the file has {size} bytes or more, more than the limit of {limits.max_bytes} "
+                   f"(set {MAX_BYTES_ENV} to allow more)", file=file)
+
+
+def read_yaml_text(path: Path, error_type: type[TaskmonError], limits: YamlLimits, shown: str | None = None) -> str:
+    """The UTF-8 text of a YAML file, reading no more than ``limits.max_bytes`` (a huge file is refused unread)."""
+    shown = shown or str(path)
+    try:
+        with open(path, "rb") as handle:
+            raw = handle.read(limits.max_bytes + 1)
+    except OSError as exc:
+        raise error_type("", [Problem(message=f"cannot read the file: {exc.strerror}", file=shown)]) from None
+    if len(raw) > limits.max_bytes:
+        raise error_type("", [_too_big(shown, len(raw), limits)])
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error_type("", [Problem(message=f"not UTF-8 text: {exc.reason}", file=shown)]) from None
+
+
+def parse_task(text: str, file: str = "<string>", max_aliases: int | None = None,
+               max_bytes: int | None = None) -> TaskModel:
+    """Parse and validate task YAML text; raise :class:`TaskModelError` listing every problem.
+
+    ``max_aliases`` / ``max_bytes``: see :func:`yaml_limits`.
+    """
+    task, _ = parse_positioned(text, file, TaskModel, TaskModelError, "task", check_task,
+                               yaml_limits(max_aliases, max_bytes))
     return task
 
 
-def load_task(path: str | Path) -> TaskModel:
-    """Load a task YAML file (or a bundled task name such as ``bookshelf_place``)."""
+def load_task(path: str | Path, max_aliases: int | None = None, max_bytes: int | None = None) -> TaskModel:
+    """Load a task YAML file (or a bundled task name such as ``bookshelf_place``).
+
+    ``max_aliases`` / ``max_bytes`` bound alias expansion and file size (:func:`yaml_limits`).
+    """
     resolved = resolve_task_path(path)
-    try:
-        text = resolved.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise TaskModelError("", [Problem(message=f"not UTF-8 text: {exc.reason}", file=str(path))]) from None
-    except OSError as exc:
-        raise TaskModelError("", [Problem(message=f"cannot read the file: {exc.strerror}", file=str(path))]) from None
-    task = parse_task(text, file=str(path))
+    limits = yaml_limits(max_aliases, max_bytes)
+    text = read_yaml_text(resolved, TaskModelError, limits, shown=str(path))
+    task, _ = parse_positioned(text, str(path), TaskModel, TaskModelError, "task", check_task, limits)
     task._source_path = resolved  # type: ignore[attr-defined]
     return task
 

@@ -48,8 +48,8 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from taskmon.errors import MappingError, Problem, TaskmonError, TrialError
-from taskmon.task.loading import format_path, parse_positioned
+from taskmon.errors import MappingError, TaskmonError, TrialError
+from taskmon.task.loading import format_path, parse_positioned, read_yaml_text, yaml_limits
 from taskmon.trial.trial import (
     GRIPPER,
     JOINT_EFFORTS,
@@ -172,9 +172,14 @@ def _check_mapping(mapping: BagMapping) -> list[tuple[tuple[Any, ...], str]]:
     return found
 
 
-def parse_mapping(text: str, file: str = "<string>") -> BagMapping:
-    """Parse a mapping YAML; :class:`MappingError` at ``file:line:col`` for every problem."""
-    mapping, locate = parse_positioned(text, file, BagMapping, MappingError, "bag mapping", _check_mapping)
+def parse_mapping(text: str, file: str = "<string>", max_aliases: int | None = None,
+                  max_bytes: int | None = None) -> BagMapping:
+    """Parse a mapping YAML; :class:`MappingError` at ``file:line:col`` for every problem.
+
+    ``max_aliases`` / ``max_bytes``: see :func:`taskmon.task.loading.yaml_limits`.
+    """
+    mapping, locate = parse_positioned(text, file, BagMapping, MappingError, "bag mapping", _check_mapping,
+                                       yaml_limits(max_aliases, max_bytes))
     mapping._file = file  # type: ignore[attr-defined]
     mapping._locate = locate  # type: ignore[attr-defined]
     return mapping
@@ -186,8 +191,8 @@ def bundled_mappings_dir() -> Path:
     return Path(taskmon_tasks.bag_mappings.__file__).parent
 
 
-def load_mapping(path: str | Path) -> BagMapping:
-    """Load a mapping file, or a bundled one by name (``birl_baxter``)."""
+def load_mapping(path: str | Path, max_aliases: int | None = None, max_bytes: int | None = None) -> BagMapping:
+    """Load a mapping file, or a bundled one by name (``birl_baxter``); limits as for :func:`parse_mapping`."""
     candidate = Path(path)
     if not candidate.exists() and candidate.suffix not in (".yaml", ".yml") and "/" not in str(path):
         bundled = bundled_mappings_dir() / f"{path}.yaml"
@@ -197,13 +202,9 @@ def load_mapping(path: str | Path) -> BagMapping:
             names = ", ".join(sorted(p.stem for p in bundled_mappings_dir().glob("*.yaml")))
             raise MappingError(f"{path}: no such mapping file, and no bundled mapping of that name "
                                f"(bundled: {names})")
-    try:
-        text = candidate.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise MappingError("", [Problem(message=f"not UTF-8 text: {exc.reason}", file=str(path))]) from None
-    except OSError as exc:
-        raise MappingError("", [Problem(message=f"cannot read the file: {exc.strerror}", file=str(path))]) from None
-    return parse_mapping(text, file=str(path))
+    limits = yaml_limits(max_aliases, max_bytes)
+    text = read_yaml_text(candidate, MappingError, limits, shown=str(path))
+    return parse_mapping(text, file=str(path), max_aliases=limits.max_aliases, max_bytes=limits.max_bytes)
 
 
 def _where(mapping: BagMapping, path: tuple[Any, ...]) -> str:

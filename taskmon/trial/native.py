@@ -9,11 +9,14 @@ file and the index of the first bad value.
 from __future__ import annotations
 
 import json
+import os
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
-from taskmon.errors import TrialError
+from taskmon.atomic import atomic_folder
+from taskmon.errors import TaskmonError, TrialError
 from taskmon.trial.trial import (
     GRIPPER,
     JOINT_EFFORTS,
@@ -236,25 +239,78 @@ def _read_labels(folder: Path, n_frames: int) -> Labels:
 
 
 def write_trial(trial: Trial, folder: str | Path, video_fps: float | None = None,
-                frames: np.ndarray | None = None) -> Path:
-    """Write a trial in the native layout. ``frames`` (M, H, W, 3) RGB overrides ``trial.frames``."""
+                frames: np.ndarray | None = None, replace: bool = False,
+                extra_files: Mapping[str, str] | None = None) -> Path:
+    """Write a trial in the native layout. ``frames`` (M, H, W, 3) RGB overrides ``trial.frames``.
+
+    The folder is written whole under a temporary name beside ``folder`` and
+    renamed into place (:func:`taskmon.atomic.atomic_folder`), so an
+    interrupted or disk-full write leaves no half trial. An existing
+    non-empty ``folder`` is refused unless ``replace``, which replaces it
+    whole (no file of the old trial remains). ``extra_files`` (file name ->
+    text) are written into the same folder, e.g. an imported bag's
+    ``source.json``.
+    """
+    out = Path(folder)
+    with atomic_folder(out, replace=replace) as tmp:
+        _write_trial_files(trial, tmp, out, video_fps, frames)
+        for name, text in (extra_files or {}).items():
+            (tmp / name).write_text(text, encoding="utf-8")
+    return out
+
+
+def _write_video(path: Path, source: np.ndarray | FrameSource, m: int, fps: float, shown_as: Path) -> None:
     import cv2
 
-    out = Path(folder)
-    out.mkdir(parents=True, exist_ok=True)
+    first = np.asarray(source[0])
+    h, w = first.shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
+    if not writer.isOpened():
+        raise TrialError(f"{shown_as}: OpenCV cannot write mp4 video here")
+    for i in range(m):
+        writer.write(cv2.cvtColor(np.ascontiguousarray(source[i], dtype=np.uint8), cv2.COLOR_RGB2BGR))
+    writer.release()
+    check_video_written(path, m, shown_as)
+
+
+def check_video_written(path: Path, frames: int, shown_as: Path | None = None) -> None:
+    """OpenCV's writer reports no write error (a full disk): the finished mp4 must be whole.
+
+    An mp4 is a chain of boxes (4-byte size, 4-byte type); OpenCV writes the
+    index box ``moov`` last, so a file cut short lacks it or ends inside a
+    box. ``frames`` is the count written, for the message; ``shown_as`` the
+    final path to name when ``path`` is a temporary one.
+    """
+    size = path.stat().st_size if path.exists() else 0
+    types: list[bytes] = []
+    with open(path, "rb") if size else open(os.devnull, "rb") as handle:
+        at = 0
+        while at + 8 <= size:
+            handle.seek(at)
+            header = handle.read(16)
+            box, kind = int.from_bytes(header[:4], "big"), header[4:8]
+            if box == 1 and len(header) >= 16:  # 64-bit size
+                box = int.from_bytes(header[8:16], "big")
+            if box < 8:
+                break
+            types.append(kind)
+            at += box
+        whole = at == size and b"moov" in types and b"mdat" in types
+    if not whole:
+        raise TaskmonError(f"{shown_as or path}: the video writer could not write all {frames} frames "
+                           f"(disk full or file size limit?); nothing was written at this path")
+
+
+def _write_trial_files(trial: Trial, out: Path, final: Path, video_fps: float | None,
+                       frames: np.ndarray | None) -> None:
+    """Write the native files of ``trial`` into the temporary folder ``out`` that becomes ``final``."""
+    name = final.name
     m = trial.n_frames
     np.save(out / VIDEO_TIMES, trial.frame_times.astype(np.float64))
     source = frames if frames is not None else trial.frames
     if source is not None:
-        first = np.asarray(source[0])
-        h, w = first.shape[:2]
         fps = video_fps or (trial.fps if np.isfinite(trial.fps) else 30.0)
-        writer = cv2.VideoWriter(str(out / VIDEO), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
-        if not writer.isOpened():
-            raise TrialError(f"{out / VIDEO}: OpenCV cannot write mp4 video here")
-        for i in range(m):
-            writer.write(cv2.cvtColor(np.ascontiguousarray(source[i], dtype=np.uint8), cv2.COLOR_RGB2BGR))
-        writer.release()
+        _write_video(out / VIDEO, source, m, fps, final / VIDEO)
     if JOINT_POSITIONS in trial.streams:
         joints = trial.streams[JOINT_POSITIONS]
         np.save(out / "joint_names.npy", np.array(trial.joint_names or joints.names, dtype=str))
@@ -281,8 +337,8 @@ def write_trial(trial: Trial, folder: str | Path, video_fps: float | None = None
     if trial.camera_info is not None:
         (out / "camera_info.json").write_text(json.dumps(trial.camera_info, indent=1))
     if trial.object_boxes:
-        boxes = {name: [None if not np.all(np.isfinite(b)) else [float(v) for v in b] for b in arr]
-                 for name, arr in trial.object_boxes.items()}
+        boxes = {obj: [None if not np.all(np.isfinite(b)) else [float(v) for v in b] for b in arr]
+                 for obj, arr in trial.object_boxes.items()}
         (out / "object_boxes.json").write_text(json.dumps(boxes))
     (out / "task_info.json").write_text(json.dumps({"task": trial.task, "robot": trial.robot}))
     labels: dict = {}
@@ -295,5 +351,4 @@ def write_trial(trial: Trial, folder: str | Path, video_fps: float | None = None
     labels.update(trial.labels.extra)
     if labels:
         (out / "labels").mkdir(exist_ok=True)
-        (out / "labels" / f"{out.name}.json").write_text(json.dumps(labels, indent=1))
-    return out
+        (out / "labels" / f"{name}.json").write_text(json.dumps(labels, indent=1))
