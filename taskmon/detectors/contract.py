@@ -28,6 +28,7 @@ from taskmon.errors import ModelFileError
 from taskmon.features.cache import FeatureCache
 from taskmon.observation import ActionState, Observation, observations_from_trial
 from taskmon.saved_models import (
+    TENSOR_FILE,
     LearnedState,
     check_type_and_version,
     read_marked_json,
@@ -304,7 +305,12 @@ class Detector(LearnedState, ABC):
                 detector.calibration = Calibration.from_json(meta["calibration"])
             except (KeyError, TypeError, ValueError) as exc:
                 raise ModelFileError(f"{folder / CONFIG_FILE}: malformed calibration ({exc})") from None
-        detector.load_state_tensors(read_tensors(folder))
+        tensors = read_tensors(folder)
+        try:
+            detector.load_state_tensors(tensors)
+        except KeyError as exc:  # a damaged header renamed a tensor
+            raise ModelFileError(f"{folder / TENSOR_FILE}: tensor {exc.args[0]!r} is missing "
+                                 f"(the file holds {', '.join(sorted(tensors)) or 'none'})") from None
         detector.load_extra_state(meta.get("state") or {})
         return detector
 
