@@ -180,8 +180,9 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _take_lock_file(path: Path) -> int:
-    """Open ``path`` and hold an exclusive lock on it; raise TaskmonError naming the holder when it is held."""
+def _take_lock_file(path: Path, folder: Path) -> int:
+    """Open lock file ``path`` of ``folder`` and hold an exclusive lock on it; raise TaskmonError naming the
+    holder when it is held."""
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX: a lock file of a live pid is held, of a dead one is stale
@@ -195,7 +196,7 @@ def _take_lock_file(path: Path) -> int:
                     except (OSError, ValueError, KeyError, TypeError):
                         pid = -1
                     if pid > 0 and _alive(pid):
-                        raise TaskmonError(f"{path.parent}: another taskmon run writes here ({_holder_text(path)}); "
+                        raise TaskmonError(f"{folder}: another taskmon run writes here ({_holder_text(path)}); "
                                            f"wait for it or remove {path} if that process is gone")
                     path.unlink(missing_ok=True)
                 return os.open(path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o644)
@@ -208,7 +209,7 @@ def _take_lock_file(path: Path) -> int:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             os.close(fd)
-            raise TaskmonError(f"{path.parent}: another taskmon run writes here ({_holder_text(path)}); "
+            raise TaskmonError(f"{folder}: another taskmon run writes here ({_holder_text(path)}); "
                                f"wait for it to finish") from None
         try:  # the holder before us may have removed the file between our open and our lock: lock the file there is
             same = os.fstat(fd).st_ino == os.stat(path).st_ino
@@ -249,7 +250,7 @@ def output_lock(folder: str | Path, command: str) -> Iterator[Path]:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise _write_error(path, exc) from None
-    fd = _take_lock_file(path)
+    fd = _take_lock_file(path, Path(folder))
     try:
         holder = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
                   "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}

@@ -238,7 +238,8 @@ def test_a_second_run_into_the_same_folder_is_refused_naming_the_holder(tmp_path
             with output_lock(out, "taskmon simulate"):
                 pass
         message = str(err.value)
-        assert f"pid {holder.pid}" in message and "taskmon simulate --holder" in message
+        assert message.startswith(f"{out}: another taskmon run writes here (pid {holder.pid} on ")
+        assert "taskmon simulate --holder" in message
         assert os.uname().nodename in message
         args = ["simulate", "--task", "handover_r2h", "--trials", "1", "--out", str(out), "--size", "64x48",
                 "--workers", "1", "--json"]
