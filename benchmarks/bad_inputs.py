@@ -94,7 +94,7 @@ def run_probe(probe: Probe, cwd: Path) -> Outcome:
         return Outcome(probe, "traceback", done.returncode, seconds, tail[-1] if tail else "", False)
     if done.returncode == 0:
         behaviour = "ok" if probe.expect == "ok" else "silent"
-        message = (done.stdout.strip().splitlines() or [""])[0]
+        message = "exit 0" + (", files as expected" if probe.check else "")
     elif "/" in message:  # a message that names the file
         behaviour = "clear error" if probe.expect == "error" else "refused"
     else:
@@ -251,6 +251,45 @@ def bag_probes(root: Path) -> list[Probe]:
                   check=lambda: f"{out} exists after a failed import" if out.exists() else None)]
 
 
+def damaged_files(folder: Path) -> str | None:
+    """The first file under ``folder`` that does not parse (or a temporary file left behind), or None."""
+    from safetensors import safe_open
+
+    if not folder.exists():
+        return None
+    for path in sorted(folder.rglob("*")):
+        if not path.is_file():
+            continue
+        if path.name.startswith(".taskmon-tmp-"):
+            return f"{path}: temporary file left behind"
+        try:
+            if path.suffix == ".json":
+                json.loads(path.read_text(encoding="utf-8"))
+            elif path.suffix == ".npy":
+                np.load(path, allow_pickle=False)
+            elif path.suffix == ".safetensors":
+                with safe_open(str(path), framework="numpy") as f:
+                    [f.get_tensor(k) for k in f.keys()]
+            elif path.suffix == ".html" and not path.read_text(encoding="utf-8").rstrip().endswith("</html>"):
+                raise ValueError("cut short")
+        except Exception as exc:  # noqa: BLE001 - any failure to parse is the finding
+            return f"{path}: truncated or unreadable at its final path ({type(exc).__name__})"
+    return None
+
+
+def pipeline_probes(root: Path, data: Path, models: Path) -> list[Probe]:
+    """Disk full in fit and monitor: their writes belong to taskmon/pipeline (another branch); shown for the record."""
+    fit_out, monitor_out = root / "fit_full", root / "monitor_full"
+    return [
+        Probe("pipeline", "disk full (ulimit -f 16) in fit",
+              ["fit", "--task", TASK, "--trials", str(data), "--out", str(fit_out), "--detectors", "expectations",
+               "--quiet"], ulimit_f=16, check=lambda: damaged_files(fit_out)),
+        Probe("pipeline", "disk full (ulimit -f 16) in monitor",
+              ["monitor", "--task", TASK, "--trial", str(data / "trial_0000"), "--models", str(models),
+               "--out", str(monitor_out)], ulimit_f=16, check=lambda: damaged_files(monitor_out)),
+    ]
+
+
 def folder_probes(root: Path) -> list[Probe]:
     """Non-empty --out, --force, disk full; the concurrent run is :func:`concurrent_probe`."""
     sim = ["simulate", "--task", TASK, "--trials", "1", "--size", "64x48", "--workers", "1", "--json"]
@@ -328,12 +367,14 @@ def setup(root: Path) -> tuple[Path, Path]:
     return data, models
 
 
-def print_table(outcomes: list[Outcome]) -> None:
+def print_table(outcomes: list[Outcome], root: Path) -> None:
+    """One row per probe; paths are shown relative to the probes' folder."""
+    print(f"probes ran in {root} (paths below are relative to it)\n")
     rows = [("family", "probe", "behaviour", "exit", "s", "message")]
     for o in outcomes:
-        message = o.message if len(o.message) <= 110 else o.message[:107] + "..."
-        if o.notes:
-            message = "; ".join(o.notes)
+        message = "; ".join(o.notes) if o.notes else o.message
+        message = message.replace(f"{root}/", "")
+        message = message if len(message) <= 120 else message[:117] + "..."
         rows.append((o.probe.family, o.probe.name, o.behaviour + ("" if o.passed else "  <-- FAIL"),
                      "-" if o.exit_code is None else str(o.exit_code), f"{o.seconds:.1f}", message))
     widths = [max(len(r[i]) for r in rows) for i in range(5)]
@@ -354,12 +395,12 @@ def main() -> int:
     try:
         data, models = setup(root)
         probes = (yaml_probes(root) + trial_probes(root, data) + model_probes(root, data, models)
-                  + bag_probes(root) + folder_probes(root))
+                  + bag_probes(root) + folder_probes(root) + pipeline_probes(root, data, models))
         outcomes = [run_probe(p, root) for p in probes] + concurrent_probe(root)
     finally:
         if args.keep is None:
             shutil.rmtree(root, ignore_errors=True)
-    print_table(outcomes)
+    print_table(outcomes, root)
     if args.json:
         args.json.write_text(json.dumps([{"family": o.probe.family, "probe": o.probe.name, "behaviour": o.behaviour,
                                           "exit_code": o.exit_code, "seconds": round(o.seconds, 2),

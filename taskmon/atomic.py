@@ -124,6 +124,8 @@ def atomic_folder(path: str | Path, replace: bool = False) -> Iterator[Path]:
     """
     path = Path(path)
     refuse_non_empty(path, replace)
+    if path.exists() and Path.cwd().resolve().is_relative_to(path.resolve()):
+        raise TaskmonError(f"{path}: is the current folder (or holds it); cannot replace it, name another folder")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX + path.name + "-", dir=path.parent))

@@ -144,3 +144,29 @@ def test_long_score_curves_are_decimated_keeping_the_peaks():
     assert len(t) == len(v) == 1000
     assert max(x for x in v if x is not None) == 3.5
     assert t[0] == 0.0 and t == sorted(t)
+
+
+def test_report_and_video_writes_are_atomic(reports, tmp_path, monkeypatch):
+    """A full disk while renaming keeps the old report.html; a video cut short never reaches its final path."""
+    import errno
+    import os
+
+    from taskmon.errors import TaskmonError
+
+    report, tr = reports[True]
+    path = write_html(report, tr, tmp_path)
+    before = path.read_text()
+    video = write_annotated_video(report, tr, tmp_path / "video.mp4")
+    video_bytes = video.read_bytes()
+
+    def full(*_):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full)
+    with pytest.raises(TaskmonError, match=f"^{re.escape(str(path))}: cannot write, disk full"):
+        write_html(report.model_copy(update={"scores": None}), tr, tmp_path)
+    with pytest.raises(TaskmonError, match=f"^{re.escape(str(video))}: cannot write, disk full"):
+        write_annotated_video(report, tr, video)
+    monkeypatch.undo()
+    assert path.read_text() == before and video.read_bytes() == video_bytes
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.html", "video.mp4"]
