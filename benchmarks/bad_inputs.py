@@ -281,9 +281,9 @@ def pipeline_probes(root: Path, data: Path, models: Path) -> list[Probe]:
     """Disk full in fit and monitor: their writes belong to taskmon/pipeline (another branch); shown for the record."""
     fit_out, monitor_out = root / "fit_full", root / "monitor_full"
     return [
-        Probe("pipeline", "disk full (ulimit -f 16) in fit",
+        Probe("pipeline", "disk full (ulimit -f 1) in fit",  # its files are small: 1 KiB
               ["fit", "--task", TASK, "--trials", str(data), "--out", str(fit_out), "--detectors", "expectations",
-               "--quiet"], ulimit_f=16, check=lambda: damaged_files(fit_out)),
+               "--quiet"], ulimit_f=1, check=lambda: damaged_files(fit_out)),
         Probe("pipeline", "disk full (ulimit -f 16) in monitor",
               ["monitor", "--task", TASK, "--trial", str(data / "trial_0000"), "--models", str(models),
                "--out", str(monitor_out)], ulimit_f=16, check=lambda: damaged_files(monitor_out)),

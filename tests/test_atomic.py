@@ -282,3 +282,17 @@ def test_a_killed_holder_leaves_a_lock_that_is_taken_over(tmp_path: Path) -> Non
     with output_lock(out, "taskmon simulate") as held:
         assert json.loads(held.read_text())["pid"] == os.getpid()
     assert time.monotonic() < deadline
+
+
+def test_a_video_cut_short_is_never_taken_for_whole(tmp_path: Path) -> None:
+    """The check behind every mp4 taskmon writes: the whole file passes, every cut of it fails."""
+    from taskmon.trial.native import check_video_written
+
+    out = write_trial(small_trial(frames=20), tmp_path / "t", frames=video_frames(20))
+    video = (out / "head_cam.mp4").read_bytes()
+    check_video_written(out / "head_cam.mp4", 20)
+    cut = tmp_path / "cut.mp4"
+    for keep in sorted({0, 7, 8, 40, len(video) // 3, len(video) // 2, len(video) - 9, len(video) - 1}):
+        cut.write_bytes(video[:keep])
+        with pytest.raises(TaskmonError, match="could not write all 20 frames"):
+            check_video_written(cut, 20, shown_as=out / "final.mp4")

@@ -283,14 +283,16 @@ def check_video_written(path: Path, frames: int, shown_as: Path | None = None) -
     """
     size = path.stat().st_size if path.exists() else 0
     types: list[bytes] = []
-    with open(path, "rb") if size else open(os.devnull, "rb") as handle:
-        at = 0
+    at = 0
+    with open(path if size else os.devnull, "rb") as handle:
         while at + 8 <= size:
             handle.seek(at)
             header = handle.read(16)
             box, kind = int.from_bytes(header[:4], "big"), header[4:8]
             if box == 1 and len(header) >= 16:  # 64-bit size
                 box = int.from_bytes(header[8:16], "big")
+            elif box == 0:  # the last box, up to the end of the file
+                box = size - at
             if box < 8:
                 break
             types.append(kind)
