@@ -106,7 +106,7 @@ def simulated_split(task: Any, n_train: int, n_test: int, data_seed: int, size: 
     if not (stamp.exists() and json.loads(stamp.read_text()) == meta):
         start = time.perf_counter()
         summary = simulate_dataset(task, n, seed=data_seed, out=folder, failure_rate=meta["failure_rate"],
-                                   size=size, fps=fps, workers=2)
+                                   size=size, fps=fps, workers=2, force=True)  # a stale or partial cache
         stamp.write_text(json.dumps(meta))
         print(f"simulated {summary['outcomes']} into {folder} in {time.perf_counter() - start:.0f} s", flush=True)
     else:

@@ -113,6 +113,13 @@ def refuse_non_empty(path: str | Path, replace: bool = False) -> None:
         raise TaskmonError(f"{path}: exists and is not empty; pass --force to replace it whole")
 
 
+def _holds_cwd(path: Path) -> bool:
+    try:
+        return Path.cwd().resolve().is_relative_to(path.resolve())
+    except OSError:  # the current folder is gone
+        return False
+
+
 @contextlib.contextmanager
 def atomic_folder(path: str | Path, replace: bool = False) -> Iterator[Path]:
     """Build a folder under a temporary name beside ``path``; rename it into place when the block succeeds.
@@ -124,7 +131,7 @@ def atomic_folder(path: str | Path, replace: bool = False) -> Iterator[Path]:
     """
     path = Path(path)
     refuse_non_empty(path, replace)
-    if path.exists() and Path.cwd().resolve().is_relative_to(path.resolve()):
+    if path.exists() and _holds_cwd(path):
         raise TaskmonError(f"{path}: is the current folder (or holds it); cannot replace it, name another folder")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

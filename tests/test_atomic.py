@@ -296,3 +296,14 @@ def test_a_video_cut_short_is_never_taken_for_whole(tmp_path: Path) -> None:
         cut.write_bytes(video[:keep])
         with pytest.raises(TaskmonError, match="could not write all 20 frames"):
             check_video_written(cut, 20, shown_as=out / "final.mp4")
+
+
+def test_the_current_folder_is_never_replaced(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    data = tmp_path / "data"
+    (data / "trial_0000").mkdir(parents=True)
+    monkeypatch.chdir(data / "trial_0000")
+    for target in (Path("."), data):
+        with pytest.raises(TaskmonError, match="is the current folder"):
+            with atomic_folder(target, replace=True):
+                pass
+    assert (data / "trial_0000").is_dir() and leftovers(tmp_path) == []

@@ -249,8 +249,9 @@ def parse_positioned(text: str, file: str, model: type[ModelT], error_type: type
     limits = limits or yaml_limits()
     if len(text) > limits.max_bytes or len(text.encode("utf-8", "surrogatepass")) > limits.max_bytes:
         raise error_type("", [_too_big(file, len(text.encode("utf-8", "surrogatepass")), limits)])
-    loader = _LimitedLoader(text, limits.max_aliases)
+    loader: _LimitedLoader | None = None
     try:
+        loader = _LimitedLoader(text, limits.max_aliases)  # its reader refuses control characters at once
         node = loader.get_single_node()
         data = loader.construct_document(node) if node is not None else None
     except _TooMuchYaml as exc:
@@ -266,7 +267,8 @@ def parse_positioned(text: str, file: str, model: type[ModelT], error_type: type
     except (ValueError, TypeError, RecursionError) as exc:  # e.g. unhashable keys in odd YAML
         raise error_type("", [Problem(message=f"not valid YAML: {exc}", file=file)]) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     if node is None or data is None:
         raise error_type("", [Problem(message=f"the file is empty; expected {what} mapping", file=file)])
     if not isinstance(data, dict):
