@@ -91,7 +91,7 @@ def test_recursive_alias_is_refused_with_a_position() -> None:
     assert str(err.value).startswith("r.yaml:1:14: recursive YAML alias *t")
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(levels=st.integers(2, 12), width=st.integers(2, 12), limit=st.integers(1, 5000))
 def test_nested_aliases_against_any_limit(levels: int, width: int, limit: int) -> None:
     """The expansion is refused exactly when it exceeds the limit, and always within a second."""
