@@ -281,9 +281,9 @@ def pipeline_probes(root: Path, data: Path, models: Path) -> list[Probe]:
     """Disk full in fit and monitor: their writes belong to taskmon/pipeline (another branch); shown for the record."""
     fit_out, monitor_out = root / "fit_full", root / "monitor_full"
     return [
-        Probe("pipeline", "disk full (ulimit -f 1) in fit",  # its files are small: 1 KiB
+        Probe("pipeline", "disk full (ulimit -f 0) in fit",  # its files are small: no byte may be written
               ["fit", "--task", TASK, "--trials", str(data), "--out", str(fit_out), "--detectors", "expectations",
-               "--quiet"], ulimit_f=1, check=lambda: damaged_files(fit_out)),
+               "--quiet"], ulimit_f=0, check=lambda: damaged_files(fit_out)),
         Probe("pipeline", "disk full (ulimit -f 16) in monitor",
               ["monitor", "--task", TASK, "--trial", str(data / "trial_0000"), "--models", str(models),
                "--out", str(monitor_out)], ulimit_f=16, check=lambda: damaged_files(monitor_out)),
@@ -322,6 +322,13 @@ def folder_probes(root: Path) -> list[Probe]:
     ]
 
 
+def taken_over(out: Path) -> str | None:
+    if not (out / "split.json").exists():
+        return f"{out / 'split.json'} missing"
+    left = sorted(p.name for p in out.parent.glob(".taskmon-tmp-*"))
+    return f"the killed run's temporaries are left beside {out}: {left}" if left else None
+
+
 def concurrent_probe(root: Path) -> list[Outcome]:
     """Two runs into one folder: the second is refused naming the first; a killed run's lock is taken over."""
     out = root / "shared_out"
@@ -348,7 +355,7 @@ def concurrent_probe(root: Path) -> list[Outcome]:
     stale = Probe("folders", "lock of a killed run taken over",
                   ["simulate", "--task", TASK, "--trials", "1", "--size", "64x48", "--workers", "1", "--json",
                    "--out", str(out), "--force"], expect="ok",
-                  check=lambda: None if (out / "split.json").exists() else f"{out / 'split.json'} missing")
+                  check=lambda: taken_over(out))
     outcomes.append(run_probe(stale, root))
     return outcomes
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import glob
 import json
 import os
 import shutil
@@ -29,6 +30,21 @@ from typing import IO, Any
 from taskmon.errors import TaskmonError
 
 _TMP_PREFIX = ".taskmon-tmp-"
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _as_if_created(fd_or_path: int | Path, folder: bool = False) -> None:
+    """mkstemp / mkdtemp create private files (0600) and folders (0700); give them the usual mode instead."""
+    mode = (0o777 if folder else 0o666) & ~_umask()
+    if isinstance(fd_or_path, int):
+        os.fchmod(fd_or_path, mode)
+    else:
+        os.chmod(fd_or_path, mode)
 
 
 def _write_error(path: Path, exc: OSError) -> TaskmonError:
@@ -46,6 +62,7 @@ def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, suffix=path.suffix, dir=path.parent)
+        _as_if_created(fd)
     except OSError as exc:
         raise _write_error(path, exc) from None
     tmp_path = Path(tmp)
@@ -88,6 +105,7 @@ def write_with(path: str | Path, writer: Callable[[Path], Any]) -> Path:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, suffix=path.suffix, dir=path.parent)
+        _as_if_created(fd)
         os.close(fd)
     except OSError as exc:
         raise _write_error(path, exc) from None
@@ -136,6 +154,7 @@ def atomic_folder(path: str | Path, replace: bool = False) -> Iterator[Path]:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX + path.name + "-", dir=path.parent))
+        _as_if_created(tmp, folder=True)
     except OSError as exc:
         raise _write_error(path, exc) from None
     try:
@@ -229,6 +248,22 @@ def _take_lock_file(path: Path, folder: Path) -> int:
         os.close(fd)
 
 
+def remove_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Remove what killed runs left beside ``folder`` (its ``.taskmon-tmp-<name>-*`` folders); return them.
+
+    Only safe while holding ``folder``'s :func:`output_lock`: then no live
+    run is building those folders.
+    """
+    folder = Path(folder).resolve()
+    if not folder.parent.is_dir():
+        return []
+    stale = [p for p in folder.parent.glob(f"{_TMP_PREFIX}{glob.escape(folder.name)}-*") if p.is_dir()]
+    stale += [p for p in folder.parent.glob(f"{_TMP_PREFIX}old-{glob.escape(folder.name)}-*") if p.is_dir()]
+    for p in stale:
+        shutil.rmtree(p, ignore_errors=True)
+    return stale
+
+
 @contextlib.contextmanager
 def output_lock(folder: str | Path, command: str) -> Iterator[Path]:
     """Hold the lock of output folder ``folder`` while the block writes it; yields the lock file's path.
@@ -239,8 +274,10 @@ def output_lock(folder: str | Path, command: str) -> Iterator[Path]:
     lock file ``.<name>.taskmon-lock`` beside the folder (beside, so that
     replacing the folder whole keeps the lock). The lock is an exclusive
     ``flock`` on that file, which the kernel drops when its process dies,
-    so the lock file of a killed run is stale and simply taken over. The
-    file is removed when the block ends.
+    so the lock file of a killed run is stale and simply taken over, and
+    the temporary folder the killed run left beside ``folder`` is removed
+    (:func:`remove_stale_temporaries`). The lock file is removed when the
+    block ends.
 
     >>> import tempfile
     >>> out = Path(tempfile.mkdtemp()) / "trials"
@@ -261,6 +298,7 @@ def output_lock(folder: str | Path, command: str) -> Iterator[Path]:
         raise _write_error(path, exc) from None
     fd = _take_lock_file(path, Path(folder))
     try:
+        remove_stale_temporaries(folder)
         holder = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
                   "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         os.ftruncate(fd, 0)

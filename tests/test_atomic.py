@@ -278,9 +278,14 @@ def test_a_killed_holder_leaves_a_lock_that_is_taken_over(tmp_path: Path) -> Non
     holder.kill()
     holder.wait(timeout=30)
     assert lock_path(out).exists()  # SIGKILL: nobody removed it
+    half = tmp_path / ".taskmon-tmp-data-x1y2"  # what a run killed while building data/ leaves
+    (half / "trial_0000").mkdir(parents=True)
+    other = tmp_path / ".taskmon-tmp-database-x1y2"  # another folder's: not ours to remove
+    other.mkdir()
     deadline = time.monotonic() + 5
     with output_lock(out, "taskmon simulate") as held:
         assert json.loads(held.read_text())["pid"] == os.getpid()
+        assert not half.exists() and other.exists()
     assert time.monotonic() < deadline
 
 
@@ -307,3 +312,16 @@ def test_the_current_folder_is_never_replaced(tmp_path: Path, monkeypatch: pytes
             with atomic_folder(target, replace=True):
                 pass
     assert (data / "trial_0000").is_dir() and leftovers(tmp_path) == []
+
+
+def test_written_files_and_folders_get_the_usual_mode(tmp_path: Path) -> None:
+    """Temporary names are created private (0600 / 0700); what lands at a final path follows the umask."""
+    old = os.umask(0o022)
+    try:
+        text = write_text(tmp_path / "split.json", "{}")
+        blob = write_bytes(tmp_path / "tensors.safetensors", b"x")
+        trial = write_trial(small_trial(), tmp_path / "t")
+    finally:
+        os.umask(old)
+    assert (text.stat().st_mode & 0o777, blob.stat().st_mode & 0o777) == (0o644, 0o644)
+    assert trial.stat().st_mode & 0o777 == 0o755
