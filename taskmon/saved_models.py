@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from taskmon.atomic import write_text, write_with
+from taskmon.atomic import write_bytes, write_text
 from taskmon.errors import ModelFileError
 
 TENSOR_FILE = "tensors.safetensors"
@@ -69,13 +69,15 @@ def write_marked(folder: str | Path, config_file: str, fmt: str, meta: Mapping[s
     first: an interrupted save leaves the old model or a complete new one
     at each path, never a truncated file.
     """
-    from safetensors.numpy import save_file
+    from safetensors.numpy import save
 
     out = Path(folder)
     arrays = {k: as_numpy(v) for k, v in tensors.items()}
     text = json.dumps({**meta, "format": fmt}, indent=1, default=json_default)  # fails before anything is written
-    write_with(out / TENSOR_FILE, lambda tmp: save_file(arrays, str(tmp), metadata={
-        "format": fmt, "type": str(meta.get("type", ""))}))
+    # Serialised in memory and written by taskmon.atomic: safetensors' own writer reports a full disk
+    # as a SafetensorError, not an OSError.
+    data = save(arrays, metadata={"format": fmt, "type": str(meta.get("type", ""))})
+    write_bytes(out / TENSOR_FILE, data)
     write_text(out / config_file, text)
     return out
 

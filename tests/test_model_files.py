@@ -112,3 +112,32 @@ def test_truncated_tensors(saved: Path, tmp_path: Path) -> None:
     (folder / TENSOR_FILE).write_bytes(original[: len(original) - 8])
     with pytest.raises(ModelFileError, match="corrupt or truncated safetensors file"):
         WeightDetector.load(folder, toy_task())
+
+
+def test_saving_on_a_full_disk_is_one_line_and_keeps_the_old_model(saved: Path, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    import textwrap
+
+    folder = copy_of(saved, tmp_path)
+    before = {name: (folder / name).read_bytes() for name in (CONFIG_FILE, TENSOR_FILE)}
+    code = textwrap.dedent("""
+        import resource, sys
+        sys.path.insert(0, "tests")
+        from toy_monitoring import WeightDetector, toy_task, toy_trial
+        from taskmon.errors import TaskmonError
+        detector = WeightDetector(toy_task(), instance_name="weight")
+        detector.fit([toy_trial("t0", seed=5)])
+        resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))
+        try:
+            detector.save(sys.argv[1])
+        except TaskmonError as exc:
+            print(exc)
+            sys.exit(1)
+    """)
+    done = subprocess.run([sys.executable, "-c", code, str(folder)], capture_output=True, text=True,
+                          cwd=Path(__file__).resolve().parents[1], timeout=120)
+    assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr
+    assert done.stdout.strip().startswith(f"{folder / TENSOR_FILE}: cannot write, disk full or file too large")
+    assert {name: (folder / name).read_bytes() for name in before} == before
+    assert sorted(p.name for p in folder.iterdir()) == sorted(before)
