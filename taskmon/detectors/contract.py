@@ -35,6 +35,7 @@ from taskmon.errors import ModelFileError
 from taskmon.features.cache import FeatureCache
 from taskmon.observation import ActionState
 from taskmon.saved_models import (
+    TENSOR_FILE,
     LearnedState,
     check_type_and_version,
     read_marked_json,
@@ -204,6 +205,9 @@ class Detector(LearnedState, ABC):
         folder = Path(folder)
         meta = read_detector_meta(folder)
         check_type_and_version(meta, folder / CONFIG_FILE, cls.name, cls.version, "detector")
+        if meta.get("task") is not None and meta["task"] != task.task:
+            raise ModelFileError(f"{folder / CONFIG_FILE}: task: fitted for task {meta.get('task')!r}, "
+                                 f"not for task {task.task!r}; refit it for this task")
         detector = cls(task, meta.get("config") or {}, instance_name=meta.get("instance_name"))
         detector.fitted = bool(meta.get("fitted", True))
         if meta.get("calibration"):
@@ -211,7 +215,12 @@ class Detector(LearnedState, ABC):
                 detector.calibration = Calibration.from_json(meta["calibration"])
             except (KeyError, TypeError, ValueError) as exc:
                 raise ModelFileError(f"{folder / CONFIG_FILE}: malformed calibration ({exc})") from None
-        detector.load_state_tensors(read_tensors(folder))
+        tensors = read_tensors(folder)
+        try:
+            detector.load_state_tensors(tensors)
+        except KeyError as exc:  # a damaged header renamed a tensor
+            raise ModelFileError(f"{folder / TENSOR_FILE}: tensor {exc.args[0]!r} is missing "
+                                 f"(the file holds {', '.join(sorted(tensors)) or 'none'})") from None
         detector.load_extra_state(meta.get("state") or {})
         return detector
 
@@ -221,6 +230,7 @@ def read_detector_meta(folder: Path) -> dict[str, Any]:
 
 
 def read_tensors(folder: Path) -> dict[str, np.ndarray]:
+    """The detector's saved tensors; a corrupt or truncated file, or a NaN / Inf tensor, is a ModelFileError."""
     return read_marked_tensors(Path(folder), FORMAT)
 
 
