@@ -94,8 +94,13 @@ def test_a_version_1_models_folder_asks_to_refit(tmp_path, toy_data):
         load_models(tmp_path / "old", task)
     with pytest.raises(ModelFileError, match="older taskmon"):
         read_models_json(tmp_path / "old")
-    prepare_models_dir(tmp_path / "old")  # refitting into the same folder is allowed
-    again = fit_task(task, toy_data, tmp_path / "old", target_fpr=0.0, progress=False)
+    prepare_models_dir(tmp_path / "old")  # refitting into the same folder is allowed, with force
+    with pytest.raises(ModelFileError, match="pass --force to replace them whole"):
+        fit_task(task, toy_data, tmp_path / "old", target_fpr=0.0, progress=False)
+    stale = tmp_path / "old" / "detectors" / "gone"
+    stale.mkdir(parents=True)
+    again = fit_task(task, toy_data, tmp_path / "old", target_fpr=0.0, progress=False, force=True)
+    assert not stale.exists()  # replaced whole: nothing of the earlier fit remains
     assert load_models(again.folder, task).expected_durations == result.expected_durations
 
 

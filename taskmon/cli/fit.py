@@ -35,6 +35,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="also train an action predictor (entry point in taskmon.action_predictors) for trials "
                         "recorded without an action timeline")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--force", action="store_true",
+                   help="replace the models of an earlier fit in MODELS_DIR whole (default: refuse a non-empty folder)")
     p.add_argument("--fail-fast", action="store_true",
                    help="stop at the first trial that fails to load (default: report it, leave it out, fit on the "
                         f"others, and exit with code {EXIT_TRIALS_FAILED})")
@@ -48,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     only = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else None
     task, detectors = detectors_for(task, only)
     result = fit_task(task, args.trials, args.out, detectors=detectors, target_fpr=args.target_fpr,
-                      action_predictor=args.action_predictor, progress=not args.quiet, fail_fast=args.fail_fast)
+                      action_predictor=args.action_predictor, progress=not args.quiet, fail_fast=args.fail_fast, force=args.force)
     n = len(result.detectors)
     data = result.data
     print(f"fitted {n} detector{'s' if n != 1 else ''} for task {task.task} on "

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from taskmon.atomic import write_text
+from taskmon.atomic import output_lock, write_text
 from taskmon.errors import TaskmonError
 from taskmon.monitor.offline import monitor_trial
 from taskmon.pipeline.models import Models
@@ -118,6 +118,12 @@ def monitor_trials(task: TaskModel, models: Models, paths: Sequence[str | Path],
                    **monitor_options: Any) -> BatchResult:
     """Monitor each trial, write its report and renderings; a trial that fails is reported and skipped."""
     out = Path(out)
+    with output_lock(out, "taskmon monitor"):
+        return _monitor_all(task, models, paths, out, html, video, fail_fast, monitor_options)
+
+
+def _monitor_all(task: TaskModel, models: Models, paths: Sequence[str | Path], out: Path, html: bool, video: bool,
+                 fail_fast: bool, monitor_options: dict[str, Any]) -> BatchResult:
     result = BatchResult()
     used: set[str] = set()
     for path in paths:

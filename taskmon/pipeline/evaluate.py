@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from taskmon.atomic import write_text, write_with
+from taskmon.atomic import output_lock, write_text, write_with
 from taskmon.common import NOMINAL, UNMONITORED
 from taskmon.detectors.contract import Detector
 from taskmon.errors import TaskmonError
@@ -324,6 +324,12 @@ def evaluate_task(task: TaskModel, trials_dir: str | Path, models_dir: str | Pat
     paths = trial_paths([trials_dir], split)
     if not paths:
         raise TaskmonError(f"{trials_dir}: no trials found" + (f" in split {split!r}" if split else ""))
+    with output_lock(out, "taskmon eval"):
+        return _evaluate(task, trials_dir, models, paths, out, split, progress, fail_fast)
+
+
+def _evaluate(task: TaskModel, trials_dir: Path, models: Models, paths: Sequence[Path], out: Path,
+              split: str | None, progress: bool, fail_fast: bool) -> Evaluation:
     data, trials = collect(task, models, paths, progress=progress, fail_fast=fail_fast)
     if not data.trials:
         raise TaskmonError(f"{trials_dir}: none of the {len(paths)} trials could be evaluated: "

@@ -31,12 +31,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from taskmon.atomic import atomic_folder, output_lock
 from taskmon.detectors import discovery
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
 from taskmon.detectors.discovery import build_detectors
-from taskmon.errors import PluginError, TaskmonError, TrialError
+from taskmon.errors import ModelFileError, PluginError, TaskmonError, TrialError
 from taskmon.features.store import shared_features
-from taskmon.pipeline.models import prepare_models_dir, write_models
+from taskmon.pipeline.models import MODELS_FILE, prepare_models_dir, write_models
 from taskmon.pipeline.problems import TrialProblem, load_each
 from taskmon.task.model import DetectorSpec, TaskModel
 from taskmon.tracking.durations import expected_durations
@@ -229,7 +230,7 @@ def detectors_for(task: TaskModel, only: Sequence[str] | None = None) -> tuple[T
 def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
              detectors: Sequence[Detector] | None = None, target_fpr: float = DEFAULT_TARGET_FPR,
              action_predictor: str | None = None, progress: bool = True,
-             data: FitData | None = None, fail_fast: bool = False) -> FitResult:
+             data: FitData | None = None, fail_fast: bool = False, force: bool = False) -> FitResult:
     """Fit and calibrate detectors on the trials of ``trials_dir`` and write the models folder ``out``.
 
     ``detectors``: built detectors to fit (default: every detector the task
@@ -239,15 +240,43 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
     :func:`select_trials` (not to load them twice). Notes and warnings are
     logged and returned in the result. A trial that fails to load is left out
     and listed in ``result.data.skipped`` (``fail_fast``: raise instead).
+    A non-empty ``out`` is refused unless ``force`` (a models folder of an
+    earlier fit is then replaced whole); a run into a folder another run is
+    writing is refused (:func:`taskmon.atomic.output_lock`).
     """
     if not 0.0 <= target_fpr < 1.0:
         raise TaskmonError(f"target_fpr must be in [0, 1), got {target_fpr}")
     chosen = list(detectors) if detectors is not None else detectors_for(task)[1]
     if not chosen:
         raise PluginError(f"task {task.task!r}: no detectors to fit")
-    folder = prepare_models_dir(out)
+    out = Path(out)
+    refuse_earlier_models(out, force)  # before any long work
     if data is None:
         data = select_trials(trials_dir, fail_fast=fail_fast)
+    # the folder is built under a temporary name and renamed into place: a fit that fails or is killed
+    # leaves the earlier models as they were, and --force leaves no stale file of them
+    with output_lock(out, "taskmon fit"), atomic_folder(out, replace=True) as folder:
+        result = _fit_into(task, trials_dir, Path(folder), chosen, data, target_fpr, action_predictor, progress)
+    result.models_path = out / MODELS_FILE
+    return result
+
+
+def refuse_earlier_models(out: Path, force: bool) -> None:
+    """A non-empty ``out`` is refused unless ``force`` and it is a taskmon models folder (replaced whole)."""
+    if out.exists() and not out.is_dir():
+        raise ModelFileError(f"{out}: exists and is not a folder")
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not (out / MODELS_FILE).exists():
+        raise ModelFileError(f"{out}: not empty and not a taskmon models dir; choose an empty or new folder")
+    prepare_models_dir(out)  # a foreign or newer models.json is refused with its own reason
+    if not force:
+        raise ModelFileError(f"{out}: holds the models of an earlier fit; pass --force to replace them whole, "
+                             f"or choose another --out")
+
+
+def _fit_into(task: TaskModel, trials_dir: str | Path, folder: Path, chosen: Sequence[Detector], data: FitData,
+              target_fpr: float, action_predictor: str | None, progress: bool) -> FitResult:
     notes = list(data.notes)
     warnings: list[str] = []
     for note in data.notes:

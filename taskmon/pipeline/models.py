@@ -156,7 +156,7 @@ def read_models_json(folder: str | Path) -> dict[str, Any]:
     if _older_version(data) is not None:
         raise ModelFileError(f"{path}: written by an older taskmon (models format_version {version}, this taskmon "
                              f"reads {MODELS_FORMAT_VERSION}); refit the models with `taskmon fit --task TASK "
-                             f"--trials DIR --out {folder}`")
+                             f"--trials DIR --out {folder} --force`")
     if version != MODELS_FORMAT_VERSION:
         raise ModelFileError(f"{path}: unsupported format_version {data.get('format_version')!r} "
                              f"(this taskmon reads {MODELS_FORMAT_VERSION})")
