@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: Bottom to top; a module may import its own layer and the layers below it.
 LAYERS: list[tuple[str, ...]] = [
     ("taskmon.errors", "taskmon.common", "taskmon.version", "taskmon.atomic", "taskmon.saved_models",
-     "taskmon.metrics"),
+     "taskmon.metrics", "taskmon.registry"),
     ("taskmon.task",),
     ("taskmon.robot",),
     ("taskmon.trial",),

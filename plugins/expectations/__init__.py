@@ -1,5 +1,5 @@
 """Symbolic expectations from the task YAML as a detector (entry point ``expectations``)."""
 
-from .detector import ExpectationDetector
+from taskmon_plugins.expectations.detector import ExpectationDetector
 
 __all__ = ["ExpectationDetector"]

@@ -21,6 +21,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
+from taskmon_plugins.expectations.rules import ExpectationChecker, Violation
+
 from taskmon.detectors.contract import (
     DEFAULT_TARGET_FPR,
     Calibration,
@@ -33,8 +35,6 @@ from taskmon.detectors.contract import (
 from taskmon.observation import ActionState
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
-
-from .rules import ExpectationChecker, Violation
 
 
 def violations_score(violations: list[Violation]) -> Score:

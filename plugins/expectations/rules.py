@@ -28,12 +28,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from taskmon_plugins.expectations.signals import SignalReader, format_value, signal_reader
 
 from taskmon.observation import ActionState, Observation
 from taskmon.task.graph import order_violations
 from taskmon.task.model import Action, Expectation, TaskModel
-
-from .signals import SignalReader, format_value, signal_reader
 
 #: Names under which the non-YAML checks appear in Score.details["violations"] (for failure-mode signatures).
 DURATION_TOO_LONG = "duration_too_long"

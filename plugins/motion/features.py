@@ -19,17 +19,22 @@ from typing import Any
 
 import cv2
 import numpy as np
+from taskmon_plugins.motion.flow import FlowConfig, FlowEngine, prepare
+from taskmon_plugins.motion.kinematics import (
+    DEFAULT_DEPTH_M,
+    CameraPoses,
+    expected_similarity,
+    intrinsics_at,
+    working_size,
+)
+from taskmon_plugins.motion.memo import MEMO, digest
+from taskmon_plugins.motion.registration import FourierMellin, from_flow
+from taskmon_plugins.motion.similarity import Similarity
 
 from taskmon.features.cache import Feature, FeatureCache
 from taskmon.observation import Observation
 from taskmon.robot.projection import body_mask, expected_body_flow
 from taskmon.task.model import TaskModel
-
-from .flow import FlowConfig, FlowEngine, prepare
-from .kinematics import DEFAULT_DEPTH_M, CameraPoses, expected_similarity, intrinsics_at, working_size
-from .memo import MEMO, digest
-from .registration import FourierMellin, from_flow
-from .similarity import Similarity
 
 DEFAULT_WIDTH = 320
 

@@ -25,17 +25,16 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
+from taskmon_plugins.motion.features import VARIANT_FEATURES, VARIANTS, flow_variant
+from taskmon_plugins.motion.flow import to_network_input
+from taskmon_plugins.motion.motion_expectation import _contexts
+from taskmon_plugins.motion.punet import SMALL, THESIS, ProbabilisticUNet, PUNetConfig
 
 from taskmon.detectors.contract import Detector, FrameContext, ProgressCallback, Score
 from taskmon.errors import TaskmonError
 from taskmon.features.cache import FeatureCache
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
-
-from .features import VARIANT_FEATURES, VARIANTS, flow_variant
-from .flow import to_network_input
-from .motion_expectation import _contexts
-from .punet import SMALL, THESIS, ProbabilisticUNet, PUNetConfig
 
 
 @contextmanager

@@ -19,13 +19,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from taskmon_plugins.motion.similarity import Similarity, fit_similarity
 
 from taskmon.errors import TaskmonError
 from taskmon.robot.camera import intrinsics_matrix
 from taskmon.robot.model import RobotModel
 from taskmon.task.model import TaskModel
-
-from .similarity import Similarity, fit_similarity
 
 DEFAULT_DEPTH_M = 0.5
 

@@ -48,6 +48,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+from taskmon_plugins.motion.features import BodyFrame, FlowFrame, camera_flow
 
 from taskmon.detectors.contract import (
     DEFAULT_TARGET_FPR,
@@ -64,8 +65,6 @@ from taskmon.observation import observations_from_trial
 from taskmon.task.model import BoxROI, ObjectROI, TaskModel
 from taskmon.tracking.timeline import TimelineTracker
 from taskmon.trial.trial import Trial
-
-from .features import BodyFrame, FlowFrame, camera_flow
 
 WHOLE_IMAGE = "image"
 STAT_NAMES = ("magnitude", "moving", "peak", "vx", "vy", "cumulative")

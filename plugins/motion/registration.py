@@ -23,8 +23,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
-
-from .similarity import Similarity, fit_similarity_ransac
+from taskmon_plugins.motion.similarity import Similarity, fit_similarity_ransac
 
 
 @lru_cache(maxsize=16)

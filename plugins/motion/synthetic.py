@@ -17,13 +17,12 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from taskmon_plugins.motion.kinematics import robot_model
 
 from taskmon.robot.camera import intrinsics_matrix
 from taskmon.robot.projection import project_body
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import JOINT_POSITIONS, FrameSource, Labels, Stream, Trial
-
-from .kinematics import robot_model
 
 WALL_X = 1.5  # metres in front of the base
 CAMERA_FRAME = "head_camera_optical"

@@ -17,12 +17,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import torch
+from taskmon_plugins.video.rois import buffer_scale, crop_boxes, crop_resize, downscale
 
 from taskmon.errors import TrialError
 from taskmon.task.model import BoxROI, ObjectROI
 from taskmon.trial.trial import GRIPPER, TACTILE, WRENCH, Trial
-
-from .rois import buffer_scale, crop_boxes, crop_resize, downscale
 
 #: Sensor streams a clip can carry beside the video, with their trial stream names.
 SENSOR_STREAMS = {"wrench": WRENCH, "gripper": GRIPPER, "tactile": TACTILE}

@@ -23,6 +23,27 @@ from typing import Any
 
 import numpy as np
 import torch
+from taskmon_plugins.video import sampling
+from taskmon_plugins.video.clips import (
+    SENSOR_STREAMS,
+    PreparedTrial,
+    SensorNorm,
+    clip_inputs,
+    prepare_frames,
+    prepare_trial,
+)
+from taskmon_plugins.video.contact import contact_sheet, frames_with_boxes, write_jpeg
+from taskmon_plugins.video.models import ClipClassifier, head_layout, streams_of
+from taskmon_plugins.video.outcomes import LOSSES, OutcomeSpace, action_onset, outcome_at
+from taskmon_plugins.video.rois import action_crop_rois, buffer_scale, downscale
+from taskmon_plugins.video.training import (
+    Example,
+    TrainResult,
+    TrainSettings,
+    loss_function,
+    split_groups,
+    train_classifier,
+)
 
 from taskmon.detectors.contract import (
     DEFAULT_TARGET_FPR,
@@ -37,14 +58,6 @@ from taskmon.errors import PluginError, TrialError
 from taskmon.observation import ActionState
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
-
-from . import sampling
-from .clips import SENSOR_STREAMS, PreparedTrial, SensorNorm, clip_inputs, prepare_frames, prepare_trial
-from .contact import contact_sheet, frames_with_boxes, write_jpeg
-from .models import ClipClassifier, head_layout, streams_of
-from .outcomes import LOSSES, OutcomeSpace, action_onset, outcome_at
-from .rois import action_crop_rois, buffer_scale, downscale
-from .training import Example, TrainResult, TrainSettings, loss_function, split_groups, train_classifier
 
 
 @dataclass

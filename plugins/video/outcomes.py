@@ -14,11 +14,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from taskmon_plugins.video.sampling import segments
 
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
-
-from .sampling import segments
 
 LOSSES = ("multilabel", "multiclass")
 

@@ -15,11 +15,10 @@ from collections.abc import Mapping, Sequence
 
 import cv2
 import numpy as np
+from taskmon_plugins.video.sampling import segments
 
 from taskmon.errors import TaskModelError
 from taskmon.task.model import Action, BoxROI, ObjectROI, TaskModel
-
-from .sampling import segments
 
 Box = tuple[int, int, int, int]  # x0, y0, x1, y1 in pixels, exclusive end
 

@@ -63,13 +63,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     import torch.distributed as dist
-
-    from .detector import VideoClassifierDetector
-    from .training import distributed_context
+    from taskmon_plugins.video.detector import VideoClassifierDetector
+    from taskmon_plugins.video.training import distributed_context
 
     rank, world = distributed_context()
     if args.toy:
-        from .toy import toy_dataset, toy_task
+        from taskmon_plugins.video.toy import toy_dataset, toy_task
 
         task = toy_task()
         trials = toy_dataset(args.toy, seed=0)

@@ -2,66 +2,42 @@
 
 Core never imports a plugin by name: the shipped plugins are found exactly
 as a third-party one is. A plugin that fails to import is reported, with
-its error, instead of breaking the others.
+its error, instead of breaking the others (:mod:`taskmon.registry`, the
+same for features and action predictors).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any
 
 from taskmon.detectors.contract import Detector
 from taskmon.errors import PluginError
+from taskmon.registry import InstalledPlugin, load_plugins, plugin_class
 from taskmon.task.model import DetectorSpec, TaskModel
 
 DETECTOR_GROUP = "taskmon.detectors"
 
 
-@dataclass(frozen=True)
-class InstalledDetector:
-    name: str
-    target: str  # module:attribute
-    distribution: str | None
-    distribution_version: str | None
-    detector_class: type[Detector] | None
-    error: str | None = None
+class InstalledDetector(InstalledPlugin):
+    """An entry point of ``taskmon.detectors`` (:class:`~taskmon.registry.InstalledPlugin`)."""
 
     @property
-    def version(self) -> str | None:
-        return None if self.detector_class is None else self.detector_class.version
+    def detector_class(self) -> type[Detector] | None:
+        """The same as ``plugin_class`` (the name ``taskmon fit`` reads)."""
+        return self.plugin_class
 
 
 def installed_detectors() -> list[InstalledDetector]:
     """Every entry point in the group, loaded (or with the reason it does not load)."""
-    found = []
-    for ep in sorted(entry_points(group=DETECTOR_GROUP), key=lambda e: e.name):
-        dist = getattr(ep, "dist", None)
-        try:
-            cls = ep.load()
-            if not (isinstance(cls, type) and issubclass(cls, Detector)):
-                raise TypeError(f"{ep.value} is not a taskmon Detector subclass")
-            found.append(InstalledDetector(ep.name, ep.value, dist.name if dist else None,
-                                           dist.version if dist else None, cls))
-        except Exception as exc:  # noqa: BLE001 - report, do not crash
-            found.append(InstalledDetector(ep.name, ep.value, dist.name if dist else None,
-                                           dist.version if dist else None, None, f"{type(exc).__name__}: {exc}"))
-    return found
+    return [InstalledDetector(p.name, p.target, p.distribution, p.distribution_version, p.plugin_class, p.error)
+            for p in load_plugins(entry_points(group=DETECTOR_GROUP), Detector)]
 
 
 def detector_class(name: str, extra: Mapping[str, type[Detector]] | None = None) -> type[Detector]:
     """The detector class registered under ``name``."""
-    if extra and name in extra:
-        return extra[name]
-    installed = {d.name: d for d in installed_detectors()}
-    if name not in installed:
-        known = ", ".join(sorted(installed)) or "none"
-        raise PluginError(f"no detector plugin named {name!r} is installed (installed: {known})")
-    entry = installed[name]
-    if entry.detector_class is None:
-        raise PluginError(f"detector plugin {name!r} ({entry.target}) does not load: {entry.error}")
-    return entry.detector_class
+    return plugin_class(installed_detectors(), name, "detector plugin", extra)
 
 
 def build_detector(task: TaskModel, spec: DetectorSpec,
@@ -80,12 +56,13 @@ def build_detectors(task: TaskModel, extra: Mapping[str, type[Detector]] | None 
     return [build_detector(task, s, extra) for s in specs]
 
 
-def describe(entry: InstalledDetector) -> dict[str, Any]:
-    cls = entry.detector_class
+def describe(entry: InstalledPlugin) -> dict[str, Any]:
+    """The row of ``taskmon plugins --json`` for one detector."""
+    cls = entry.plugin_class
     return {
         "name": entry.name,
         "version": entry.version,
-        "package": f"{entry.distribution} {entry.distribution_version}" if entry.distribution else None,
+        "package": entry.package,
         "modalities": list(cls.modalities) if cls else [],
         "features": list(cls.features) if cls else [],
         "error": entry.error,

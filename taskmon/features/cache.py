@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 
 from taskmon.errors import PluginError
 from taskmon.observation import Observation
+from taskmon.registry import InstalledPlugin, load_plugins, loaded_classes, plugin_class
 from taskmon.task.model import TaskModel
 
 FEATURE_GROUP = "taskmon.features"
@@ -52,15 +53,19 @@ class Feature(ABC):
         """The feature's value for this observation."""
 
 
+def installed_features() -> list[InstalledPlugin]:
+    """Every entry point of ``taskmon.features``, loaded (or with the reason it does not load)."""
+    return load_plugins(entry_points(group=FEATURE_GROUP), Feature)
+
+
 def feature_classes() -> dict[str, type[Feature]]:
-    """Feature classes installed through entry points (broken ones are skipped)."""
-    found: dict[str, type[Feature]] = {}
-    for ep in entry_points(group=FEATURE_GROUP):
-        try:
-            found[ep.name] = ep.load()
-        except Exception:  # noqa: BLE001 - a broken plugin must not break the others
-            continue
-    return found
+    """Feature classes installed through entry points that load (:func:`installed_features` lists the others)."""
+    return loaded_classes(installed_features())
+
+
+def feature_class(name: str, extra: Mapping[str, type[Feature]] | None = None) -> type[Feature]:
+    """The feature class registered under ``name``; PluginError with the reason when it does not load."""
+    return plugin_class(installed_features(), name, "feature", extra)
 
 
 class FeatureCache:
@@ -70,6 +75,7 @@ class FeatureCache:
                  classes: Mapping[str, type[Feature]] | None = None) -> None:
         self.task = task
         self._classes = dict(classes) if classes is not None else None
+        self._installed: list[InstalledPlugin] | None = None
         self._features: dict[str, Feature] = {}
         self._values: dict[str, Any] = {}
         self._observation: Observation | None = None
@@ -82,9 +88,12 @@ class FeatureCache:
         if name in self._features:
             return self._features[name]
         if self._classes is None:
-            self._classes = feature_classes()
+            self._installed = installed_features()
+            self._classes = loaded_classes(self._installed)
         cls = self._classes.get(name)
         if cls is None:
+            if self._installed is not None:  # says why: not installed, or installed but broken
+                plugin_class(self._installed, name, "feature")
             known = ", ".join(sorted(self._classes)) or "none installed"
             raise PluginError(f"unknown feature {name!r} (installed features: {known})")
         feature = cls(self.task, self.task.features.get(name, {}))

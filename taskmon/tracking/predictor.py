@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from taskmon.errors import ModelFileError, PluginError, TrialError
+from taskmon.registry import InstalledPlugin, load_plugins, plugin_class
 from taskmon.saved_models import (
     LearnedState,
     check_type_and_version,
@@ -94,28 +95,15 @@ def read_predictor_meta(folder: Path) -> dict[str, Any]:
 
 
 # -- discovery ------------------------------------------------------------------------
-def installed_action_predictors() -> dict[str, str]:
-    """Entry-point name -> target (module:attribute) of every installed predictor."""
-    return {ep.name: ep.value for ep in entry_points(group=PREDICTOR_GROUP)}
+def installed_action_predictors() -> list[InstalledPlugin]:
+    """Every entry point of ``taskmon.action_predictors``, loaded (or with the reason it does not load)."""
+    return load_plugins(entry_points(group=PREDICTOR_GROUP), ActionPredictor)
 
 
 def action_predictor_class(name: str,
                            extra: Mapping[str, type[ActionPredictor]] | None = None) -> type[ActionPredictor]:
     """The predictor class registered under ``name`` (``extra`` first, then entry points)."""
-    if extra and name in extra:
-        return extra[name]
-    found = {ep.name: ep for ep in entry_points(group=PREDICTOR_GROUP)}
-    if name not in found:
-        known = ", ".join(sorted(found)) or "none"
-        raise PluginError(f"no action predictor named {name!r} is installed (installed: {known})")
-    try:
-        cls = found[name].load()
-    except Exception as exc:  # noqa: BLE001 - one clear message instead of a deep traceback
-        raise PluginError(f"action predictor {name!r} ({found[name].value}) does not load: "
-                          f"{type(exc).__name__}: {exc}") from None
-    if not (isinstance(cls, type) and issubclass(cls, ActionPredictor)):
-        raise PluginError(f"action predictor {name!r} ({found[name].value}) is not an ActionPredictor subclass")
-    return cls
+    return plugin_class(installed_action_predictors(), name, "action predictor", extra)
 
 
 # -- how fit and monitor use a predictor ------------------------------------------------
