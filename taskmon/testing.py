@@ -30,7 +30,12 @@ The checks of a detector, in order (:data:`DETECTOR_CHECKS`):
     ``learns_from_failures``) returns and leaves ``fitted`` True.
 ``score_frame``
     on every frame of a trial ``score_frame`` returns a ``Score``, a real
-    number or None, and every value is finite or NaN (never infinite).
+    number or None, and every value is finite or NaN (never infinite); so do
+    ``action_ended`` (called when the action changes) and ``trial_ended``.
+``reset``
+    scoring trial A, then B, then A again gives the same scores for A both
+    times: ``reset`` forgets per-trial state (checked before the checks
+    below, which replay trials one after another).
 ``calibration``
     ``calibrate`` on nominal trials returns a ``Calibration`` (also in
     ``detector.calibration``). With the default calibration, the normalised
@@ -44,9 +49,6 @@ The checks of a detector, in order (:data:`DETECTOR_CHECKS`):
 ``missing_modality``
     frames where a modality the detector reads is None (a dropped sensor)
     do not raise.
-``reset``
-    scoring trial A, then B, then A again gives the same scores for A both
-    times: ``reset`` forgets per-trial state.
 
 Trials come from taskmon's simulator (:func:`taskmon.simulator.simulate_trial`)
 on a bundled task, at a tiny image size and a low frame rate so the checks
@@ -82,8 +84,8 @@ from taskmon.tracking.predictor import ActionPredictor, trials_with_timeline
 from taskmon.trial.trial import GRIPPER, JOINT_POSITIONS, JOINT_VELOCITIES, TACTILE, WRENCH, Trial
 
 #: The checks :func:`check_detector` runs, in order.
-DETECTOR_CHECKS = ("attributes", "config", "fit", "score_frame", "calibration", "save_load", "missing_modality",
-                   "reset")
+DETECTOR_CHECKS = ("attributes", "config", "fit", "score_frame", "reset", "calibration", "save_load",
+                   "missing_modality")
 #: The checks :func:`check_feature` runs, in order.
 FEATURE_CHECKS = ("attributes", "config", "compute", "missing_modality", "reset")
 #: The checks :func:`check_action_predictor` runs, in order.
@@ -163,27 +165,31 @@ def check_detector(detector_class: type[Detector], task: TaskModel | str | None 
         raise fail("fit", "fit returned but 'fitted' is still False (set self.fitted = True at the end of fit)")
     passed.append("fit")
 
-    scores = _guard(fail, "score_frame", lambda: _raw_scores(detector, scored, fail))
+    first = _guard(fail, "score_frame", lambda: _raw_scores(detector, scored, fail))
     passed.append("score_frame")
+
+    # before the checks that replay trials one after another and assume each replay starts afresh
+    other = fit_trials[0]
+    _guard(fail, "reset", lambda: _raw_scores(detector, other, fail))
+    again = _guard(fail, "reset", lambda: _raw_scores(detector, scored, fail))
+    if not _same_scores(first, again):
+        raise fail("reset", f"scoring trial {scored.name!r} again after another trial gave other scores "
+                            f"({_first_difference(first, again)}): reset() must forget per-trial state")
+    passed.append("reset")
 
     _check_calibration(detector, calibration_trials, target_fpr, fail)
     passed.append("calibration")
+    # verdicts at action and trial ends may read the calibration: compare what a calibrated detector gives
+    scores = _guard(fail, "calibration", lambda: _raw_scores(detector, scored, fail))
 
     _check_save_load(detector, task_model, scored, scores, fail)
     passed.append("save_load")
 
     for modality in [m for m in detector_class.modalities if m in _OBSERVATION_FIELDS]:
-        _guard(fail, "missing_modality", lambda m=modality: _scores_with_dropout(detector, scored, m),
+        _guard(fail, "missing_modality", lambda m=modality: _raw_scores(detector, scored, fail, m),
                f"with '{modality}' None on some frames: ")
     passed.append("missing_modality")
 
-    other = calibration_trials[0] if calibration_trials else fit_trials[0]
-    _guard(fail, "reset", lambda: _raw_scores(detector, other, fail))
-    again = _guard(fail, "reset", lambda: _raw_scores(detector, scored, fail))
-    if not _same_scores(scores, again):
-        raise fail("reset", f"scoring trial {scored.name!r} again after another trial gave other scores "
-                            f"({_first_difference(scores, again)}): reset() must forget per-trial state")
-    passed.append("reset")
     return passed
 
 
@@ -299,48 +305,57 @@ def _only_json_and_safetensors(folder: Path, config_file: str, fail: Callable[[s
                                 f"are allowed (never pickle)")
 
 
-def _raw_scores(detector: Detector, trial: Trial,
-                fail: Callable[[str, str], ConformanceError]) -> list[float | None]:
-    """The raw value per frame (None for no opinion), checking each return's type and value."""
-    out: list[float | None] = []
-    for index, (_, raw) in enumerate(replay(detector, trial)):
-        if raw is not None and not isinstance(raw, Score) and not _is_real(raw):
-            raise fail("score_frame", f"frame {index} of {trial.name!r}: score_frame returned "
-                                      f"{type(raw).__name__} {raw!r}; expected a Score, a float or None")
-        if isinstance(raw, Score):
-            if not _is_real(raw.value):
-                raise fail("score_frame", f"frame {index} of {trial.name!r}: Score.value is "
-                                          f"{type(raw.value).__name__} {raw.value!r}, not a float")
-            if raw.evidence is not None and not isinstance(raw.evidence, str):
-                raise fail("score_frame", f"frame {index} of {trial.name!r}: Score.evidence is "
-                                          f"{type(raw.evidence).__name__}, not a string or None")
-        value = _value(raw)
-        if value is not None and math.isinf(value):
-            raise fail("score_frame", f"frame {index} of {trial.name!r}: score {value} is infinite "
-                                      f"(use NaN for no opinion)")
-        out.append(value)
-    if len(out) != trial.n_frames:
-        raise fail("score_frame", f"{len(out)} scores for the {trial.n_frames} frames of {trial.name!r}")
-    return out
+def _raw_scores(detector: Detector, trial: Trial, fail: Callable[[str, str], ConformanceError],
+                dropped: str | None = None) -> list[float | None]:
+    """Every raw value a trial gets: per frame, then at each action's end and at the trial's end.
 
-
-def _scores_with_dropout(detector: Detector, trial: Trial, modality: str) -> None:
-    """Score a trial with the modality None on alternate stretches of 3 frames (a dropped sensor)."""
-    fields = _OBSERVATION_FIELDS[modality]
+    ``action_ended`` is called when the action changes (and after the last
+    frame) and ``trial_ended`` after the last frame, as the monitor does; each
+    return is checked to be a Score, a real number or None. ``dropped``: a
+    modality that is None on alternate stretches of 3 frames (a dropped sensor).
+    """
+    fields = _OBSERVATION_FIELDS.get(dropped or "", ())
     score_frame = detector.score_frame
+    ends: list[tuple[str, Score | float | None]] = []
+    last: list[FrameContext] = []
 
-    def dropped(context: FrameContext) -> Score | float | None:
-        if (context.index // 3) % 2 == 1:
+    def scored(context: FrameContext) -> Score | float | None:
+        if fields and (context.index // 3) % 2 == 1:
             context = dataclasses.replace(
                 context, observation=dataclasses.replace(context.observation, **dict.fromkeys(fields)))
+        if last and last[0].action.id is not None and last[0].action.id != context.action.id:
+            ends.append((f"action_ended({last[0].action.name})", detector.action_ended(last[0].action, last[0])))
+        last[:] = [context]
         return score_frame(context)
 
-    detector.score_frame = dropped  # type: ignore[method-assign]
+    detector.score_frame = scored  # type: ignore[method-assign]
     try:
-        for _ in replay(detector, trial):
-            pass
+        frames = [("score_frame", raw) for _, raw in replay(detector, trial)]
     finally:
         del detector.score_frame
+    if last and last[0].action.id is not None:
+        ends.append((f"action_ended({last[0].action.name})", detector.action_ended(last[0].action, last[0])))
+    ends.append(("trial_ended", detector.trial_ended(last[0] if last else None)))
+    if len(frames) != trial.n_frames:
+        raise fail("score_frame", f"{len(frames)} scores for the {trial.n_frames} frames of {trial.name!r}")
+    out: list[float | None] = []
+    for index, (call, raw) in enumerate(frames + ends):
+        where = f"frame {index} of {trial.name!r}" if call == "score_frame" else f"{call} of {trial.name!r}"
+        if raw is not None and not isinstance(raw, Score) and not _is_real(raw):
+            raise fail("score_frame", f"{where}: {call.split('(')[0]} returned {type(raw).__name__} {raw!r}; "
+                                      f"expected a Score, a float or None")
+        if isinstance(raw, Score):
+            if not _is_real(raw.value):
+                raise fail("score_frame", f"{where}: Score.value is {type(raw.value).__name__} {raw.value!r}, "
+                                          f"not a float")
+            if raw.evidence is not None and not isinstance(raw.evidence, str):
+                raise fail("score_frame", f"{where}: Score.evidence is {type(raw.evidence).__name__}, "
+                                          f"not a string or None")
+        value = _value(raw)
+        if value is not None and math.isinf(value):
+            raise fail("score_frame", f"{where}: score {value} is infinite (use NaN for no opinion)")
+        out.append(value)
+    return out
 
 
 # -- features ---------------------------------------------------------------------------------
@@ -377,25 +392,30 @@ def check_feature(feature_class: type[Feature], task: TaskModel | str | None = N
     _guard(fail, "config", lambda: FeatureCache(task_model, (name,), classes=classes))
     passed.append("config")
 
-    trial = _nominal(trials)[0] if trials else _simulate(task_model, SEED, None, video=True)
-    values = _guard(fail, "compute", lambda: _feature_values(task_model, classes, name, trial, None))
+    if trials:
+        nominal = _nominal(trials)
+        trial, other = nominal[0], nominal[-1]
+    else:
+        trial, other = (_simulate(task_model, SEED + i, None, video=True) for i in range(2))
+    cache = _guard(fail, "compute", lambda: FeatureCache(task_model, (name,), classes=classes))
+    values = _guard(fail, "compute", lambda: _feature_values(cache, name, trial, None))
     passed.append("compute")
     for modality in ("video", "joints"):
-        _guard(fail, "missing_modality", lambda m=modality: _feature_values(task_model, classes, name, trial, m),
+        _guard(fail, "missing_modality", lambda m=modality: _feature_values(cache, name, trial, m),
                f"with '{modality}' None on some frames: ")
     passed.append("missing_modality")
-    again = _guard(fail, "reset", lambda: _feature_values(task_model, classes, name, trial, None))
+    _guard(fail, "reset", lambda: _feature_values(cache, name, other, None))
+    again = _guard(fail, "reset", lambda: _feature_values(cache, name, trial, None))
     for index, (a, b) in enumerate(zip(values, again)):
         if not _same_value(a, b):
-            raise fail("reset", f"frame {index}: the value differs when the trial is computed again after "
-                                f"reset() ({_short(a)} then {_short(b)})")
+            raise fail("reset", f"frame {index} of {trial.name!r}: the value differs when the trial is computed "
+                                f"again after another one ({_short(a)} then {_short(b)}): reset() must forget history")
     passed.append("reset")
     return passed
 
 
-def _feature_values(task: TaskModel, classes: Mapping[str, type[Feature]], name: str, trial: Trial,
-                    dropped: str | None) -> list[Any]:
-    cache = FeatureCache(task, (name,), classes=classes)
+def _feature_values(cache: FeatureCache, name: str, trial: Trial, dropped: str | None) -> list[Any]:
+    """The feature's value on every frame of a trial, from a reset cache (``dropped``: a modality left None)."""
     cache.reset()
     values = []
     fields = _OBSERVATION_FIELDS.get(dropped or "", ())

@@ -56,6 +56,10 @@ class FlowPredictionDetector(Detector):
     modalities: ClassVar[tuple[str, ...]] = ("video",)
     features: ClassVar[tuple[str, ...]] = ("flow", "registration", "body")
     per_action_thresholds: ClassVar[bool] = False
+    #: Fast settings for the conformance kit (taskmon.testing.check_detector): a tiny network, two epochs.
+    check_config: ClassVar[dict[str, Any]] = {
+        "network": {"filters": [4, 8], "convs_per_block": 1, "head_layers": 2, "epochs": 2, "batch": 16},
+        "max_train_pairs": 200}
 
     @classmethod
     def default_config(cls) -> dict[str, Any]:

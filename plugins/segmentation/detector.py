@@ -36,6 +36,9 @@ class SegmentationDetector(Detector):
     version: ClassVar[str] = "1"
     modalities: ClassVar[tuple[str, ...]] = ("video", "wrench", "gripper")
     learns_from_failures: ClassVar[bool] = True
+    #: Fast settings for the conformance kit (taskmon.testing.check_detector): a tiny MS-TCN, few epochs.
+    check_config: ClassVar[dict[str, Any]] = {"stages": 1, "layers": 4, "channels": 8, "epochs": 4,
+                                              "backbone_epochs": 1, "backbone_frames": 50, "batch_size": 4}
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:

@@ -52,6 +52,9 @@ class SegmentationActionPredictor(ActionPredictor):
 
     name: ClassVar[str] = "segmentation"
     version: ClassVar[str] = "1"
+    #: Fast settings for the conformance kit (taskmon.testing.check_action_predictor).
+    check_config: ClassVar[dict[str, Any]] = {"stages": 1, "layers": 4, "channels": 8, "epochs": 4, "patience": 4,
+                                              "modalities": ["wrench", "gripper", "joints"]}
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(task, config)

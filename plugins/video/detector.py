@@ -86,6 +86,9 @@ class VideoClassifierDetector(Detector):
     modalities = ("video",)
     learns_from_failures = True
     per_action_thresholds = True
+    #: Fast settings for the conformance kit (taskmon.testing.check_detector): 8 frames of 24 px, two epochs.
+    check_config = {"n_frames": 8, "size": 24, "width": 4, "epochs": 2, "batch_size": 4, "progress": False,
+                    "threads": 1, "patience": 5}
 
     @classmethod
     def default_config(cls) -> dict[str, Any]:
