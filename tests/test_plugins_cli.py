@@ -45,8 +45,8 @@ def test_a_broken_plugin_is_listed_with_its_error_and_the_others_still_load(monk
     assert "ERROR ModuleNotFoundError" in captured.out and "do not load" in captured.err
 
 
-def test_third_party_example_satisfies_the_contract(tmp_path):
+def test_third_party_example_satisfies_the_contract():
     spec = importlib.util.spec_from_file_location("example_contract_test", EXAMPLE / "test_force_zscore.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    module.test_contract(tmp_path)
+    module.test_contract()

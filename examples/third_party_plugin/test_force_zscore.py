@@ -2,6 +2,9 @@
 
 Run with ``pytest examples/third_party_plugin``: the package is imported
 from this folder, and the entry point is read from pyproject.toml.
+``taskmon.testing.check_detector`` runs the contract's checks (fit on
+simulated trials, score types, calibration, save/load, missing sensors,
+reset); the second test checks what this detector is for: a force spike.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import tomllib
 
 from taskmon.detectors.contract import Detector, replay
 from taskmon.task.model import TaskModel
+from taskmon.testing import DETECTOR_CHECKS, check_detector
 from taskmon.trial.trial import WRENCH, Stream, Trial
 
 HERE = Path(__file__).resolve().parent
@@ -52,9 +56,14 @@ def toy_trial(seed: int, spike: bool = False) -> Trial:
     return Trial(name=f"toy{seed}", frame_times=times, actions=actions, streams={WRENCH: Stream(times, wrench)})
 
 
-def test_contract(tmp_path: Path) -> None:
+def test_contract() -> None:
     cls = entry_point_class()
     assert issubclass(cls, Detector) and cls.modalities == ("wrench",)
+    assert check_detector(cls) == list(DETECTOR_CHECKS)
+
+
+def test_a_force_spike_is_the_highest_score_and_alarms() -> None:
+    cls = entry_point_class()
     task = toy_task()
     detector = cls(task)
     nominal = [toy_trial(s) for s in range(3)]
@@ -62,8 +71,4 @@ def test_contract(tmp_path: Path) -> None:
     detector.calibrate(nominal, target_fpr=0.01)
     scores = [s.value for _, s in replay(detector, toy_trial(9, spike=True))]
     assert int(np.argmax(scores)) == 70
-    detector.save(tmp_path / "d")
-    loaded = cls.load(tmp_path / "d", task)
-    again = [s.value for _, s in replay(loaded, toy_trial(9, spike=True))]
-    np.testing.assert_allclose(again, scores)
-    assert loaded.calibrated(scores[70], 1).alarm
+    assert detector.calibrated(scores[70], 1).alarm
