@@ -67,7 +67,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tempfile
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, get_args
 
@@ -602,15 +602,3 @@ def _same_value(a: Any, b: Any) -> bool:
 def _short(value: Any) -> str:
     text = repr(value)
     return text if len(text) <= 80 else text[:77] + "..."
-
-
-def installed_plugin_classes() -> Iterator[tuple[str, str, type | None, str | None]]:
-    """(kind, name, class or None, error) of every installed plugin: what a test suite parametrizes over."""
-    from taskmon.detectors.discovery import installed_detectors
-    from taskmon.features.cache import installed_features
-    from taskmon.tracking.predictor import installed_action_predictors
-
-    for kind, entries in (("detector", installed_detectors()), ("feature", installed_features()),
-                          ("action_predictor", installed_action_predictors())):
-        for entry in entries:
-            yield kind, entry.name, entry.plugin_class, entry.error

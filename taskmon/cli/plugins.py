@@ -7,14 +7,14 @@ import json
 import sys
 from typing import Any
 
-from taskmon.detectors.discovery import DETECTOR_GROUP, describe, installed_detectors
-from taskmon.features.cache import FEATURE_GROUP, installed_features
+from taskmon.detectors import discovery
+from taskmon.features import cache
 from taskmon.registry import InstalledPlugin
-from taskmon.tracking.predictor import PREDICTOR_GROUP, installed_action_predictors
+from taskmon.tracking import predictor
 
 #: --kind value -> (entry-point group, how a table row names the kind)
-KINDS = {"detectors": (DETECTOR_GROUP, "detector"), "features": (FEATURE_GROUP, "feature"),
-         "action_predictors": (PREDICTOR_GROUP, "action_predictor")}
+KINDS = {"detectors": (discovery.DETECTOR_GROUP, "detector"), "features": (cache.FEATURE_GROUP, "feature"),
+         "action_predictors": (predictor.PREDICTOR_GROUP, "action_predictor")}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -44,12 +44,15 @@ def predictor_row(entry: InstalledPlugin) -> dict[str, Any]:
 
 
 def rows_of(kind: str) -> list[dict[str, Any]]:
-    """``taskmon plugins --json --kind KIND``'s rows: name, version, package, modalities, features, error."""
+    """``taskmon plugins --json --kind KIND``'s rows: name, version, package, modalities, features, error.
+
+    The listings are looked up on their modules at each call (tests replace them there).
+    """
     if kind == "detectors":
-        return [describe(entry) for entry in installed_detectors()]
+        return [discovery.describe(entry) for entry in discovery.installed_detectors()]
     if kind == "features":
-        return [feature_row(entry) for entry in installed_features()]
-    return [predictor_row(entry) for entry in installed_action_predictors()]
+        return [feature_row(entry) for entry in cache.installed_features()]
+    return [predictor_row(entry) for entry in predictor.installed_action_predictors()]
 
 
 def run(args: argparse.Namespace) -> int:
