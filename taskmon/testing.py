@@ -138,7 +138,10 @@ def check_detector(detector_class: type[Detector], task: TaskModel | str | None 
     ``check_task``, else the simulated task with most of its modalities);
     ``trials`` replaces the simulated ones (nominal ones are fitted on and
     calibrated on, the last one is scored); ``config`` replaces the class's
-    ``check_config``. Raises :class:`ConformanceError` at the first failing check.
+    ``check_config``. ``target_fpr`` is the rate the calibration check
+    calibrates at (0.05 rather than taskmon's 0.01, so that the quantile is
+    not simply the maximum of the few calibration frames). Raises
+    :class:`ConformanceError` at the first failing check.
     """
     label = f"detector {getattr(detector_class, '__name__', detector_class)!r}"
     passed: list[str] = []
@@ -315,6 +318,7 @@ def _raw_scores(detector: Detector, trial: Trial, fail: Callable[[str, str], Con
     modality that is None on alternate stretches of 3 frames (a dropped sensor).
     """
     fields = _OBSERVATION_FIELDS.get(dropped or "", ())
+    check = "missing_modality" if dropped else "score_frame"
     score_frame = detector.score_frame
     ends: list[tuple[str, Score | float | None]] = []
     last: list[FrameContext] = []
@@ -337,23 +341,23 @@ def _raw_scores(detector: Detector, trial: Trial, fail: Callable[[str, str], Con
         ends.append((f"action_ended({last[0].action.name})", detector.action_ended(last[0].action, last[0])))
     ends.append(("trial_ended", detector.trial_ended(last[0] if last else None)))
     if len(frames) != trial.n_frames:
-        raise fail("score_frame", f"{len(frames)} scores for the {trial.n_frames} frames of {trial.name!r}")
+        raise fail(check, f"{len(frames)} scores for the {trial.n_frames} frames of {trial.name!r}")
     out: list[float | None] = []
     for index, (call, raw) in enumerate(frames + ends):
         where = f"frame {index} of {trial.name!r}" if call == "score_frame" else f"{call} of {trial.name!r}"
         if raw is not None and not isinstance(raw, Score) and not _is_real(raw):
-            raise fail("score_frame", f"{where}: {call.split('(')[0]} returned {type(raw).__name__} {raw!r}; "
+            raise fail(check, f"{where}: {call.split('(')[0]} returned {type(raw).__name__} {raw!r}; "
                                       f"expected a Score, a float or None")
         if isinstance(raw, Score):
             if not _is_real(raw.value):
-                raise fail("score_frame", f"{where}: Score.value is {type(raw.value).__name__} {raw.value!r}, "
+                raise fail(check, f"{where}: Score.value is {type(raw.value).__name__} {raw.value!r}, "
                                           f"not a float")
             if raw.evidence is not None and not isinstance(raw.evidence, str):
-                raise fail("score_frame", f"{where}: Score.evidence is {type(raw.evidence).__name__}, "
+                raise fail(check, f"{where}: Score.evidence is {type(raw.evidence).__name__}, "
                                           f"not a string or None")
         value = _value(raw)
         if value is not None and math.isinf(value):
-            raise fail("score_frame", f"{where}: score {value} is infinite (use NaN for no opinion)")
+            raise fail(check, f"{where}: score {value} is infinite (use NaN for no opinion)")
         out.append(value)
     return out
 
