@@ -34,7 +34,7 @@ from taskmon.observation import ActionState, Observation
 from taskmon.task.graph import order_violations
 from taskmon.task.model import Action, Expectation, TaskModel
 
-#: Names under which the non-YAML checks appear in Score.details["violations"] (for failure-mode signatures).
+#: Names under which the non-YAML checks appear in Score.details.violations (for failure-mode signatures).
 DURATION_TOO_LONG = "duration_too_long"
 DURATION_TOO_SHORT = "duration_too_short"
 ACTION_ORDER = "action_order"
