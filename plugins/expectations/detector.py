@@ -21,6 +21,14 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
+from taskmon_plugins.expectations.rules import (
+    ACTION_ORDER,
+    DURATION_TOO_LONG,
+    DURATION_TOO_SHORT,
+    ExpectationChecker,
+    Violation,
+)
+
 from taskmon.detectors.contract import (
     DEFAULT_TARGET_FPR,
     Calibration,
@@ -34,8 +42,6 @@ from taskmon.detectors.contract import (
 from taskmon.observation import ActionState
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
-
-from .rules import ACTION_ORDER, DURATION_TOO_LONG, DURATION_TOO_SHORT, ExpectationChecker, Violation
 
 
 def violations_score(violations: list[Violation]) -> Score:

@@ -25,17 +25,16 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
+from taskmon_plugins.motion.features import VARIANT_FEATURES, VARIANTS, flow_variant
+from taskmon_plugins.motion.flow import to_network_input
+from taskmon_plugins.motion.motion_expectation import _contexts
+from taskmon_plugins.motion.punet import SMALL, THESIS, ProbabilisticUNet, PUNetConfig
 
 from taskmon.detectors.contract import Detector, FrameContext, ProgressCallback, Score
 from taskmon.errors import TaskmonError
 from taskmon.features.cache import FeatureCache
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
-
-from .features import VARIANT_FEATURES, VARIANTS, flow_variant
-from .flow import to_network_input
-from .motion_expectation import _contexts
-from .punet import SMALL, THESIS, ProbabilisticUNet, PUNetConfig
 
 
 @contextmanager
@@ -57,6 +56,10 @@ class FlowPredictionDetector(Detector):
     modalities: ClassVar[tuple[str, ...]] = ("video",)
     features: ClassVar[tuple[str, ...]] = ("flow", "registration", "body")
     per_action_thresholds: ClassVar[bool] = False
+    #: Fast settings for the conformance kit (taskmon.testing.check_detector): a tiny network, two epochs.
+    check_config: ClassVar[dict[str, Any]] = {
+        "network": {"filters": [4, 8], "convs_per_block": 1, "head_layers": 2, "epochs": 2, "batch": 16},
+        "max_train_pairs": 200}
 
     @classmethod
     def default_config(cls) -> dict[str, Any]:
