@@ -45,10 +45,13 @@ class Probe:
     family: str
     name: str
     argv: list[str]  # after ``python -m taskmon``
-    expect: str = "error"  # "error": must be refused clearly; "ok": must succeed
+    expect: str = "error"  # "error": refused clearly; "ok": must succeed; "either": a clear error or an
+    # exit 0 whose ``check`` finds the right result; a number: that exit code, with ``check`` on the result
     ulimit_f: int | None = None  # file-size limit in 1 KiB blocks, as ``ulimit -f``
     check: Callable[[], str | None] | None = None  # a problem with the files left, or None
     timeout: float = 300.0
+    failure: str = "lost file"  # the behaviour shown when ``check`` finds a problem ("silent wrong result")
+    must_name: str | None = None  # text the output must contain (the bad trial's name, the tensor's key)
 
 
 @dataclass
@@ -92,19 +95,25 @@ def run_probe(probe: Probe, cwd: Path) -> Outcome:
     if TRACEBACK in output:
         tail = [line for line in output.splitlines() if line.strip()]
         return Outcome(probe, "traceback", done.returncode, seconds, tail[-1] if tail else "", False)
-    if done.returncode == 0:
-        behaviour = "ok" if probe.expect == "ok" else "silent"
-        message = "exit 0" + (", files as expected" if probe.check else "")
+    if probe.expect.isdigit():  # an expected exit code (3: some trials failed, the others were processed)
+        behaviour = "expected exit" if done.returncode == int(probe.expect) else "wrong exit"
+        message = message or f"exit {done.returncode}"
+    elif done.returncode == 0:
+        behaviour = "ok" if probe.expect in ("ok", "either") else "silent"
+        message = "exit 0" + (", result as expected" if probe.check else "")
     elif "/" in message:  # a message that names the file
-        behaviour = "clear error" if probe.expect == "error" else "refused"
+        behaviour = "clear error" if probe.expect in ("error", "either") else "refused"
     else:
         behaviour = "unclear error"
-    passed = behaviour in ("clear error", "ok")
+    passed = behaviour in ("clear error", "ok", "expected exit")
     outcome = Outcome(probe, behaviour, done.returncode, seconds, message, passed)
     problem = probe.check() if probe.check else None
     if problem:
-        outcome.behaviour, outcome.passed = "lost file", False
+        outcome.behaviour, outcome.passed = probe.failure, False
         outcome.notes.append(problem)
+    if outcome.passed and probe.must_name and probe.must_name not in output:
+        outcome.behaviour, outcome.passed = "unclear error", False
+        outcome.notes.append(f"the output does not name {probe.must_name!r}")
     return outcome
 
 
@@ -360,14 +369,272 @@ def concurrent_probe(root: Path) -> list[Outcome]:
     return outcomes
 
 
+# -- the probe families added for the issue's "Done when" --------------------------------------------------------
+
+class PickleBomb:
+    """Unpickling it creates ``path``: a refused pickle leaves no such file."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = str(path)
+
+    def __reduce__(self) -> tuple[object, tuple[str, str]]:
+        return (open, (self.path, "w"))
+
+
+def not_created(marker: Path) -> Callable[[], str | None]:
+    return lambda: f"{marker} was created: the pickle was executed" if marker.exists() else None
+
+
+def report_counts_nan(out: Path, stream: str) -> Callable[[], str | None]:
+    """On success the report must count the non-finite readings of ``stream`` (else the result is silently wrong)."""
+    def check() -> str | None:
+        report = out / "trial_0000" / "report.json"
+        if not report.exists():
+            report = out / "report.json"
+        if not report.exists():
+            return None  # refused: judged by its message
+        nan = json.loads(report.read_text(encoding="utf-8"))["health"].get("nan_readings") or {}
+        return None if any(stream in k for k in nan) else f"{report}: health.nan_readings is {nan}, {stream} not counted"
+    return check
+
+
+def more_trial_probes(root: Path, data: Path) -> list[Probe]:
+    folder = root / "trials"
+    trial = data / "trial_0000"
+    probes = []
+
+    def edited(name: str, file: str, edit: Callable[[np.ndarray], np.ndarray]) -> Path:
+        t = damaged_copy(trial, folder / name)
+        np.save(t / file, edit(np.load(t / file)))
+        return t
+
+    t = edited("frame_count_mismatch", "head_cam_ts.npy", lambda ts: ts[:-10])
+    probes.append(Probe("trial", "frame-count mismatch (timestamps vs video)", ["info", str(t)]))
+    t = edited("shuffled_timestamps", "head_cam_ts.npy", lambda ts: np.random.default_rng(1).permutation(ts))
+    probes.append(Probe("trial", "shuffled timestamps", ["info", str(t)]))
+
+    def duplicate(ts: np.ndarray) -> np.ndarray:
+        ts = ts.copy()
+        ts[6] = ts[5]
+        return ts
+    t = edited("duplicated_timestamps", "head_cam_ts.npy", duplicate)
+    probes.append(Probe("trial", "duplicated timestamps", ["info", str(t)]))
+
+    for name, file, value in (("NaN sensor values", "wrench.npy", np.nan), ("Inf sensor values", "joint_positions.npy",
+                                                                         np.inf)):
+        def poison(a: np.ndarray, value: float = value) -> np.ndarray:
+            a = a.astype(np.float64)
+            a[len(a) // 2, 1] = value
+            return a
+        t = edited(name.split()[0].lower() + "_sensors", file, poison)
+        out = root / "monitor_out" / t.name
+        stream = file.removesuffix(".npy")
+        probes.append(Probe("trial", name, ["monitor", "--task", TASK, "--trial", str(t), "--models",
+                                            str(root / "models_ok"), "--out", str(out), "--no-html", "--no-video"],
+                            expect="either", check=report_counts_nan(out, stream), failure="silent wrong result"))
+
+    t = edited("wrong_shape_wrench", "wrench.npy", lambda a: a[:, :4])
+    probes.append(Probe("trial", "wrong array shape (wrench 4 columns)", ["info", str(t)]))
+    t = edited("wrong_shape_joints", "joint_positions.npy", lambda a: a.ravel())
+    probes.append(Probe("trial", "wrong array shape (joints 1-D)", ["info", str(t)]))
+
+    def out_of_range(a: np.ndarray) -> np.ndarray:
+        a = a.copy()
+        a[len(a) // 2] = 99
+        return a
+    t = edited("out_of_range_labels", "robot_actions.npy", out_of_range)
+    probes.append(Probe("trial", "out-of-range action labels", ["info", str(t)]))
+
+    t = damaged_copy(trial, folder / "pickled_npy")
+    marker = root / "PWNED_by_npy"
+    np.save(t / "gripper.npy", np.array([PickleBomb(marker)], dtype=object), allow_pickle=True)
+    probes.append(Probe("trial", "pickled .npy (nothing executed)", ["info", str(t)], check=not_created(marker),
+                        failure="pickle executed"))
+    return probes
+
+
+def more_model_probes(root: Path, data: Path, models: Path) -> list[Probe]:
+    from safetensors.numpy import load_file, save_file
+
+    folder = root / "models"
+    probes = []
+
+    def monitor(models_dir: Path, name: str) -> list[str]:
+        return ["monitor", "--task", TASK, "--trial", str(data / "trial_0000"), "--models", str(models_dir),
+                "--out", str(root / "monitor_out" / name), "--no-html", "--no-video"]
+
+    m = damaged_copy(models, folder / "path_escape")
+    index = json.loads((m / "models.json").read_text())
+    index["detectors"][0]["dir"] = "../../x"
+    (m / "models.json").write_text(json.dumps(index, indent=1))
+    probes.append(Probe("model", "path escape in models.json", monitor(m, "path_escape")))
+
+    m = damaged_copy(models, folder / "renamed_pickle")
+    marker = root / "PWNED_by_model"
+    import pickle
+    (m / "detectors" / "hmm" / "tensors.safetensors").write_bytes(pickle.dumps(PickleBomb(marker)))
+    probes.append(Probe("model", "renamed pickle as safetensors", monitor(m, "renamed_pickle"),
+                        check=not_created(marker), failure="pickle executed"))
+
+    tensors = Path("detectors") / "hmm" / "tensors.safetensors"
+    for name, key, edit in (("transmat", "model0.transmat", lambda a: a[:-1, :-1]),
+                            ("means", "model2.means", lambda a: a[:, :-3]),
+                            ("norm", "norm.center", lambda a: a[:-1])):
+        m = damaged_copy(models, folder / f"wrong_shape_{name}")
+        arrays = load_file(str(m / tensors))
+        arrays[key] = np.ascontiguousarray(edit(arrays[key]))
+        save_file(arrays, str(m / tensors), metadata={"format": "taskmon-detector", "type": "hmm"})
+        probes.append(Probe("model", f"wrong tensor shape ({key})", monitor(m, f"wrong_shape_{name}"),
+                            must_name=key))
+
+    for name, detector, key, value in (("expectations", "expectations", "joint_names", 5),
+                                       ("hmm", "hmm", "window_s", "long")):
+        m = damaged_copy(models, folder / f"config_type_{name}")
+        config = m / "detectors" / detector / "detector.json"
+        meta = json.loads(config.read_text())
+        meta["config"][key] = value
+        config.write_text(json.dumps(meta, indent=1))
+        probes.append(Probe("model", f"wrong config type ({detector}: {key})", monitor(m, f"config_type_{name}"),
+                            must_name=key))
+    return probes
+
+
+def more_bag_probes(root: Path) -> list[Probe]:
+    try:
+        sys.path.insert(0, str(REPO / "tests"))
+        from test_bags import ROS1_MAPPING
+    except ImportError:
+        return []
+    folder = root / "bags"
+    bag = folder / "demo.bag"
+    probes = []
+    for name, text in (("missing topic", ROS1_MAPPING.replace("topic: /joint_states, joints", "topic: /no_such_topic, "
+                                                                                                "joints")),
+                       ("wrong mapping (no such field)", ROS1_MAPPING.replace("field: wrench", "field: no.such.field"))):
+        mapping = folder / (name.split()[0] + "_" + name.split()[1] + ".yaml")
+        mapping.write_text(text, encoding="utf-8")
+        out = root / f"bag_{mapping.stem}"
+        probes.append(Probe("bag", name, ["import-bag", str(bag), "--mapping", str(mapping), "--out", str(out)],
+                            check=lambda out=out: f"{out} exists after a failed import" if out.exists() else None))
+    return probes
+
+
+def batch_probes(root: Path, data: Path, models: Path) -> list[Probe]:
+    """A dataset with one damaged trial: exit 3, the others processed, the bad one named (docs/pipeline.md)."""
+    batch = damaged_copy(data, root / "batch_one_bad")
+    video = batch / "trial_0002" / "head_cam.mp4"
+    video.write_bytes(video.read_bytes()[:300])
+    monitor_out, eval_out = root / "batch_reports", root / "batch_eval"
+    others = [p.name for p in sorted(batch.glob("trial_*")) if p.name != "trial_0002"]
+
+    def others_monitored() -> str | None:
+        missing = [t for t in others if not (monitor_out / t / "report.json").exists()]
+        return f"no report for {missing}" if missing else damaged_files(monitor_out)
+
+    def eval_written() -> str | None:
+        metrics = eval_out / "metrics.json"
+        if not metrics.exists():
+            return f"{metrics} missing"
+        failed = json.loads(metrics.read_text(encoding="utf-8")).get("failed_trials")
+        return None if "trial_0002" in json.dumps(failed) else f"{metrics}: failed_trials is {failed!r}"
+
+    return [
+        Probe("batch", "monitor over a dataset with one bad trial",
+              ["monitor", "--task", TASK, "--trial", str(batch), "--models", str(models),
+               "--out", str(monitor_out), "--no-video"], expect="3", check=others_monitored, must_name="trial_0002"),
+        Probe("batch", "eval over a dataset with one bad trial",
+              ["eval", "--task", TASK, "--trials", str(batch), "--models", str(models),
+               "--out", str(eval_out), "--quiet"], expect="3", check=eval_written, must_name="trial_0002"),
+    ]
+
+
+def kill_probes(root: Path, data: Path) -> list[Outcome]:
+    """SIGKILL at random (seeded) points of monitor and fit: every file at a final path parses afterwards."""
+    rng = np.random.default_rng(13)
+    outcomes = []
+    runs = [("monitor", k, float(t)) for k, t in enumerate(rng.uniform(0.8, 6.0, size=3))]
+    runs += [("fit", k, float(t)) for k, t in enumerate(rng.uniform(0.5, 5.0, size=3))]
+    for command, k, after in runs:
+        out = root / f"killed_{command}_{k}"
+        argv = (["monitor", "--task", TASK, "--trial", str(data), "--models",
+                 str(root / "models_ok"), "--out", str(out), "--no-video"] if command == "monitor" else
+                ["fit", "--task", TASK, "--trials", str(data), "--out", str(out), "--detectors", "expectations,hmm",
+                 "--quiet"])
+        start = time.perf_counter()
+        proc = subprocess.Popen(taskmon_cmd(argv), cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            proc.wait(timeout=after)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGKILL)
+        code = proc.wait()
+        problem = damaged_files(out)
+        if problem is None and command == "fit" and out.exists():
+            problem = loads_whole(out)
+        probe = Probe("kill", f"SIGKILL during {command} after {after:.1f} s", argv)
+        outcomes.append(Outcome(probe, "lost file" if problem else ("ok" if code == 0 else "killed, files whole"),
+                                code, time.perf_counter() - start, problem or "every file at a final path parses",
+                                problem is None))
+    return outcomes
+
+
+def loads_whole(models_dir: Path) -> str | None:
+    """A models folder left by a killed fit is whole (it loads) or not there."""
+    done = subprocess.run([sys.executable, "-c", "import sys; from taskmon.pipeline.models import load_models; "
+                           "from taskmon.task import load_task; load_models(sys.argv[1], load_task(sys.argv[2]))",
+                           str(models_dir), TASK], capture_output=True, text=True)
+    return None if done.returncode == 0 else f"{models_dir}: half a models folder ({done.stderr.strip()[-200:]})"
+
+
+STALL_PROGRAM = """
+import json, sys, time
+from typing import ClassVar
+from taskmon.detectors.contract import Detector, Score
+from taskmon.monitor.offline import monitor_trial
+from taskmon.task import load_task
+from taskmon.trial.layouts import load_trial
+
+class StallingDetector(Detector):
+    name: ClassVar[str] = "stalling"
+    def score_frame(self, context):
+        time.sleep(2.0)  # far beyond the monitor's 100 ms budget
+        return Score(0.0)
+
+task = load_task(sys.argv[2])
+start = time.perf_counter()
+report = monitor_trial(task, [StallingDetector(task)], load_trial(sys.argv[1]), stall_after_ms=100)
+print(json.dumps({"stalls": [s.detector for s in report.health.stalls], "degraded": sorted(report.health.degraded),
+                  "seconds": time.perf_counter() - start}))
+"""
+
+
+def stall_probe(root: Path, data: Path) -> list[Outcome]:
+    """A detector whose score_frame sleeps 2 s under stall_after_ms=100: listed in health.stalls, bounded time."""
+    probe = Probe("monitor", "stalling detector (stall_after_ms=100)", ["(python API)"])
+    start = time.perf_counter()
+    try:
+        done = subprocess.run([sys.executable, "-c", STALL_PROGRAM, str(data / "trial_0000"), TASK], cwd=root,
+                              capture_output=True, text=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        return [Outcome(probe, "hang", None, time.perf_counter() - start, "no answer in 60 s", False)]
+    seconds = time.perf_counter() - start
+    if TRACEBACK in done.stdout + done.stderr or done.returncode != 0:
+        tail = [line for line in (done.stdout + done.stderr).splitlines() if line.strip()]
+        return [Outcome(probe, "traceback", done.returncode, seconds, tail[-1] if tail else "", False)]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    passed = "stalling" in result["stalls"] and result["seconds"] < 20
+    message = (f"{len(result['stalls'])} stalls in health.stalls, isolated: {'stalling' in result['degraded']}, "
+               f"monitored in {result['seconds']:.1f} s")
+    return [Outcome(probe, "ok" if passed else "silent wrong result", 0, seconds, message, passed)]
+
+
 # -- the run ----------------------------------------------------------------------------------------------------
 
 def setup(root: Path) -> tuple[Path, Path]:
     data, models = root / "data", root / "models_ok"
     for argv in (["simulate", "--task", TASK, "--trials", "6", "--seed", "0", "--size", "64x48", "--workers", "2",
                   "--json", "--out", str(data)],
-                 ["fit", "--task", TASK, "--trials", str(data), "--out", str(models), "--detectors", "expectations",
-                  "--quiet"]):
+                 ["fit", "--task", TASK, "--trials", str(data), "--out", str(models), "--detectors",
+                  "expectations,hmm", "--quiet"]):
         done = subprocess.run(taskmon_cmd(argv), cwd=root, capture_output=True, text=True)
         if done.returncode != 0:
             sys.exit(f"setup failed: taskmon {' '.join(argv)}\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
@@ -401,9 +668,12 @@ def main() -> int:
     root.mkdir(parents=True, exist_ok=True)
     try:
         data, models = setup(root)
-        probes = (yaml_probes(root) + trial_probes(root, data) + model_probes(root, data, models)
-                  + bag_probes(root) + folder_probes(root) + pipeline_probes(root, data, models))
-        outcomes = [run_probe(p, root) for p in probes] + concurrent_probe(root)
+        probes = (yaml_probes(root) + trial_probes(root, data) + more_trial_probes(root, data)
+                  + model_probes(root, data, models) + more_model_probes(root, data, models)
+                  + bag_probes(root) + more_bag_probes(root) + batch_probes(root, data, models)
+                  + folder_probes(root) + pipeline_probes(root, data, models))
+        outcomes = ([run_probe(p, root) for p in probes] + concurrent_probe(root) + kill_probes(root, data)
+                    + stall_probe(root, data))
     finally:
         if args.keep is None:
             shutil.rmtree(root, ignore_errors=True)
