@@ -50,6 +50,7 @@ from taskmon.detectors.contract import (
 from taskmon.detectors.frames import replay_trial
 from taskmon.errors import ModelFileError, TaskmonError
 from taskmon.observation import ActionState
+from taskmon.saved_models import TENSOR_FILE
 from taskmon.tracking.durations import expected_durations
 from taskmon.trial.trial import JOINT_VELOCITIES, Trial, action_segments
 
@@ -626,8 +627,35 @@ class HMMDetector(Detector):
                 self.models[int(key)] = model
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelFileError(f"{self.instance_name}: saved HMM state is incomplete ({exc!r}); refit") from None
+        _check_saved_shapes(tensors, len(self.layout.names))
         self._declare_inputs()
         self.reset()
+
+
+def _check_saved_shapes(tensors: Mapping[str, np.ndarray], n_features: int) -> None:
+    """Every saved array has the shape the layout (D features) and its model's state count (K) imply."""
+    def expect(key: str, shape: tuple[int, ...]) -> None:
+        got = tuple(np.shape(tensors[key]))
+        if got != shape:
+            raise ModelFileError(f"{TENSOR_FILE}: tensor {key!r} has shape {got}, expected {shape} "
+                                 f"(from the saved feature layout and state count); refit")
+
+    expect("norm.center", (n_features,))
+    expect("norm.scale", (n_features,))
+    for key in sorted(k for k in tensors if k.endswith(".startprob")):
+        prefix = key.removesuffix("startprob")
+        k = int(np.shape(tensors[key])[0]) if np.ndim(tensors[key]) == 1 else -1
+        expect(key, (k,))
+        expect(prefix + "transmat", (k, k))
+        expect(prefix + "means", (k, n_features))
+        expect(prefix + "covars", (k, n_features))
+        for name in tensors:
+            if name.startswith(prefix + "stats") and name.endswith(".mu"):
+                bins = tuple(np.shape(tensors[name]))
+                expect(name, bins[:1] if len(bins) >= 1 else (1,))
+                expect(name.removesuffix("mu") + "sigma", bins[:1])
+            if name.startswith(prefix + "occupancy") and name.endswith((".low", ".high")):
+                expect(name, (k,))
 
 
 class _OnlineState:

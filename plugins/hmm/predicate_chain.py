@@ -37,7 +37,7 @@ from taskmon.detectors.contract import (
     Threshold,
 )
 from taskmon.detectors.frames import replay_trial
-from taskmon.errors import TaskmonError
+from taskmon.errors import ModelFileError, TaskmonError
 from taskmon.observation import ActionState, Observation
 from taskmon.trial.trial import Trial
 
@@ -213,6 +213,17 @@ class PredicateChainDetector(Detector):
                 self._names[action.id] = [own[i] for i in sorted(own)]
         return out
 
+    def _check_saved_states(self) -> None:
+        """Each saved symbolic state has one character (0, 1 or ?) per predicate its action's chain watches."""
+        for part, table in (("transitions", self.transitions), ("starts", self.starts)):
+            for action_id, rows in table.items():
+                width = len(self.action_predicates.get(action_id, []))
+                states = [*rows] + [t for row in rows.values() if isinstance(row, dict) for t in row]
+                for key in states:
+                    if key != END and (len(key) != width or set(key) - set("01?")):
+                        raise ModelFileError(f"detector.json: state.{part}.{action_id}: state {key!r} does not fit "
+                                             f"the {width} predicates that action {action_id}'s chain watches; refit")
+
     def _project(self, action_id: int, full: str) -> str | None:
         """The symbolic state of one action's chain (None for an action without predicates)."""
         idx = self.action_predicates.get(action_id)
@@ -358,6 +369,7 @@ class PredicateChainDetector(Detector):
         self.transitions = {int(a): {f: dict(t) for f, t in rows.items()} for a, rows in state["transitions"].items()}
         self.starts = {int(a): dict(s) for a, s in state["starts"].items()}
         self.action_predicates = self._action_predicates()
+        self._check_saved_states()
         self._declare_inputs()
 
 

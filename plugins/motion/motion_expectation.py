@@ -62,6 +62,7 @@ from taskmon.detectors.contract import (
     replay,
 )
 from taskmon.detectors.frames import replay_trial
+from taskmon.errors import ModelFileError
 from taskmon.features.cache import FeatureCache
 from taskmon.task.model import BoxROI, ObjectROI, TaskModel
 from taskmon.tracking.durations import expected_durations
@@ -424,6 +425,13 @@ class MotionExpectationDetector(Detector):
         self.stats = {(int(s["action"]), str(s["region"])): RegionStats(np.array(s["mean"]), np.array(s["std"]),
                                                                         np.array(s["count"]))
                       for s in state.get("stats", [])}
+        bins = int(self.config["bins"])
+        for i, ((action, region), stats) in enumerate(self.stats.items()):
+            for key, value, shape in (("mean", stats.mean, (bins, len(STAT_NAMES))),
+                                      ("std", stats.std, (bins, len(STAT_NAMES))), ("count", stats.count, (bins,))):
+                if value.shape != shape:
+                    raise ModelFileError(f"detector.json: state.stats[{i}].{key} (action {action}, region {region!r}) "
+                                         f"has shape {value.shape}, expected {shape} from config.bins = {bins}; refit")
 
 
 def _frame_size(context: FrameContext, size: tuple[int, int]) -> tuple[int, int]:

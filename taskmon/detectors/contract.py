@@ -208,7 +208,13 @@ class Detector(LearnedState, ABC):
         if meta.get("task") is not None and meta["task"] != task.task:
             raise ModelFileError(f"{folder / CONFIG_FILE}: task: fitted for task {meta.get('task')!r}, "
                                  f"not for task {task.task!r}; refit it for this task")
-        detector = cls(task, meta.get("config") or {}, instance_name=meta.get("instance_name"))
+        config = meta.get("config") or {}
+        check_config_types(config, cls.default_config(), folder / CONFIG_FILE)
+        try:
+            detector = cls(task, config, instance_name=meta.get("instance_name"))
+        except (TypeError, ValueError, KeyError, AttributeError, IndexError) as exc:
+            raise ModelFileError(f"{folder / CONFIG_FILE}: config: a value the {cls.name} detector cannot use "
+                                 f"({type(exc).__name__}: {exc}); refit it or fix the file") from None
         detector.fitted = bool(meta.get("fitted", True))
         if meta.get("calibration"):
             try:
@@ -221,8 +227,45 @@ class Detector(LearnedState, ABC):
         except KeyError as exc:  # a damaged header renamed a tensor
             raise ModelFileError(f"{folder / TENSOR_FILE}: tensor {exc.args[0]!r} is missing "
                                  f"(the file holds {', '.join(sorted(tensors)) or 'none'})") from None
-        detector.load_extra_state(meta.get("state") or {})
+        except Exception as exc:  # noqa: BLE001 - whatever a plugin's loader raises, the file is what is wrong
+            raise _model_file_error(folder / TENSOR_FILE, exc) from None
+        try:
+            detector.load_extra_state(meta.get("state") or {})
+        except Exception as exc:  # noqa: BLE001 - the saved state (and the tensors it indexes) does not fit
+            raise _model_file_error(folder / CONFIG_FILE, exc, also=folder / TENSOR_FILE) from None
         return detector
+
+
+def _model_file_error(path: Path, exc: Exception, also: Path | None = None) -> ModelFileError:
+    """A plugin's load error as a one-line ModelFileError naming the file (once, also when the plugin named it)."""
+    reason = str(exc) if isinstance(exc, ModelFileError) else f"{type(exc).__name__}: {exc}"
+    if str(path) in reason or (also is not None and str(also) in reason):
+        return ModelFileError(reason)
+    for file in (path, also):  # a plugin that names the file by its name alone ("tensors.safetensors: ...")
+        if file is not None and reason.startswith(f"{file.name}: "):
+            return ModelFileError(f"{file}{reason[len(file.name):]}")
+    where = f"{path}" + (f" (with {also.name})" if also is not None else "")
+    return ModelFileError(f"{where}: saved state does not fit the detector ({reason}); refit it")
+
+
+def check_config_types(config: Any, defaults: Mapping[str, Any], path: Path) -> None:
+    """Refuse a saved config that is not an object, or whose switches and real numbers have the wrong JSON type.
+
+    Only the unambiguous cases are checked against the defaults: a key whose
+    default is a bool must be a bool, one whose default is a float must be a
+    number. Other keys may take several forms (an integer or a list of
+    candidates), and a value the detector cannot use is refused when it is
+    constructed.
+    """
+    if not isinstance(config, Mapping):
+        raise ModelFileError(f"{path}: config: expected an object of settings, got {type(config).__name__}")
+    for key, value in config.items():
+        default = defaults.get(key)
+        if isinstance(default, bool) and not isinstance(value, bool):
+            raise ModelFileError(f"{path}: config.{key}: expected true or false, got {value!r}; refit or fix the file")
+        if (isinstance(default, float) and value is not None
+                and (isinstance(value, bool) or not isinstance(value, (int, float)))):
+            raise ModelFileError(f"{path}: config.{key}: expected a number, got {value!r}; refit or fix the file")
 
 
 def read_detector_meta(folder: Path) -> dict[str, Any]:
