@@ -301,8 +301,11 @@ def output_lock(folder: str | Path, command: str) -> Iterator[Path]:
         remove_stale_temporaries(folder)
         holder = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
                   "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-        os.ftruncate(fd, 0)
-        os.write(fd, json.dumps(holder).encode("utf-8"))
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, json.dumps(holder).encode("utf-8"))
+        except OSError as exc:  # a full disk or a file-size limit of 0 (ulimit -f 0): one line, not a traceback
+            raise _write_error(path, exc) from None
         yield path
     finally:
         with contextlib.suppress(OSError):

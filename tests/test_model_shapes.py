@@ -168,8 +168,8 @@ def test_a_config_the_constructor_cannot_use_is_refused_naming_the_file(tmp_path
     edit_meta(tmp_path / "e", lambda meta: meta["config"].update(joint_names=5))
     with pytest.raises(ModelFileError) as err:
         ExpectationDetector.load(tmp_path / "e", task)
-    assert str(err.value).startswith(f"{tmp_path / 'e' / CONFIG_FILE}: config: a value the expectations detector "
-                                     f"cannot use (TypeError: ")
+    assert str(err.value).startswith(f"{tmp_path / 'e' / CONFIG_FILE}: config.joint_names: the expectations "
+                                     f"detector cannot use 5 (TypeError: ")
 
 
 def test_motion_expectation_stats_of_the_wrong_shape_are_refused(tmp_path: Path) -> None:
@@ -205,3 +205,18 @@ def test_predicate_chain_states_of_the_wrong_width_are_refused(tmp_path: Path) -
         PredicateChainDetector.load(tmp_path / "pc", detector.task)
     assert str(err.value).startswith(f"{tmp_path / 'pc' / CONFIG_FILE}: state.starts.")
     assert "does not fit the" in str(err.value)
+
+
+def test_a_lock_file_that_cannot_be_written_is_one_line(tmp_path: Path) -> None:
+    """``fit`` under ``ulimit -f 0`` was an OSError traceback from the lock file (found by benchmarks/bad_inputs.py)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "models"
+    code = ("import sys\nfrom taskmon.atomic import output_lock\nfrom taskmon.errors import TaskmonError\n"
+            "try:\n    with output_lock(sys.argv[1], 'taskmon fit'):\n        pass\n"
+            "except TaskmonError as err:\n    print(err)\n    sys.exit(1)\n")
+    done = subprocess.run(["bash", "-c", 'ulimit -f 0 && exec "$@"', "bash", sys.executable, "-c", code, str(out)],
+                          capture_output=True, text=True)
+    assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr
+    assert done.stdout.startswith(f"{tmp_path / '.models.taskmon-lock'}: ") and len(done.stdout.splitlines()) == 1

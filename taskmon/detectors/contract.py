@@ -212,9 +212,12 @@ class Detector(LearnedState, ABC):
         check_config_types(config, cls.default_config(), folder / CONFIG_FILE)
         try:
             detector = cls(task, config, instance_name=meta.get("instance_name"))
-        except (TypeError, ValueError, KeyError, AttributeError, IndexError) as exc:
-            raise ModelFileError(f"{folder / CONFIG_FILE}: config: a value the {cls.name} detector cannot use "
-                                 f"({type(exc).__name__}: {exc}); refit it or fix the file") from None
+        except _CONSTRUCTION_ERRORS as exc:
+            key = _culprit_key(cls, task, config)
+            where = f"config.{key}: the {cls.name} detector cannot use {config[key]!r}" if key else \
+                f"config: a value the {cls.name} detector cannot use"
+            raise ModelFileError(f"{folder / CONFIG_FILE}: {where} ({type(exc).__name__}: {exc}); "
+                                 f"refit it or fix the file") from None
         detector.fitted = bool(meta.get("fitted", True))
         if meta.get("calibration"):
             try:
@@ -234,6 +237,22 @@ class Detector(LearnedState, ABC):
         except Exception as exc:  # noqa: BLE001 - the saved state (and the tensors it indexes) does not fit
             raise _model_file_error(folder / CONFIG_FILE, exc, also=folder / TENSOR_FILE) from None
         return detector
+
+
+_CONSTRUCTION_ERRORS = (TypeError, ValueError, KeyError, AttributeError, IndexError)
+
+
+def _culprit_key(cls: type[Detector], task: TaskModel, config: Mapping[str, Any]) -> str | None:
+    """The saved config key that breaks the constructor: the first whose default makes it construct again."""
+    defaults = cls.default_config()
+    for key in config:
+        if key in defaults and config[key] != defaults[key]:
+            try:
+                cls(task, {**config, key: defaults[key]})
+            except _CONSTRUCTION_ERRORS:
+                continue
+            return str(key)
+    return None
 
 
 def _model_file_error(path: Path, exc: Exception, also: Path | None = None) -> ModelFileError:
