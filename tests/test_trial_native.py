@@ -161,3 +161,23 @@ def test_corrupt_npy(trial_dir: Path) -> None:
     (trial_dir / "robot_actions.npy").write_bytes(b"garbage")
     with pytest.raises(TrialError, match=r"robot_actions\.npy: not a readable \.npy array"):
         read_trial(trial_dir)
+
+
+def test_action_labels_outside_the_task_are_refused_by_info(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """An out-of-range robot action label passed ``taskmon info`` silently (found by benchmarks/bad_inputs.py)."""
+    from taskmon.cli import main
+    from taskmon.simulator.dataset import simulate_trial
+    from taskmon.task import load_task
+    from taskmon.trial.trial import check_action_labels
+
+    task = load_task("handover_r2h")
+    trial = simulate_trial(task, 0, size=(32, 24), fps=10, video=False)
+    check_action_labels(trial, task)  # the simulator's labels are the task's
+    write_trial(trial, tmp_path / "t")
+    assert main(["info", str(tmp_path / "t"), "--task", "handover_r2h"]) == 0
+    actions = np.load(tmp_path / "t" / "robot_actions.npy")
+    actions[7] = 99
+    np.save(tmp_path / "t" / "robot_actions.npy", actions)
+    assert main(["info", str(tmp_path / "t"), "--task", "handover_r2h"]) == 1
+    assert (f"{tmp_path / 't' / 'robot_actions.npy'}: action id 99 at frame 7 is not an action of task "
+            f"'handover_r2h' (its ids: 0, 1, 2, 3, 4)") in capsys.readouterr().err

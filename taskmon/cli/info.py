@@ -17,7 +17,7 @@ from taskmon.errors import TaskModelError
 from taskmon.task import TaskModel, load_task
 from taskmon.tracking.durations import frame_period
 from taskmon.trial.layouts import layout_of, load_trial
-from taskmon.trial.trial import Trial
+from taskmon.trial.trial import Trial, check_action_labels
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -97,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
             task = load_task(trial.task)
         except TaskModelError:
             task = None  # a task the trial names but this installation does not have: ids stay unnamed
+    if task is not None:
+        check_action_labels(trial, task, args.trial)
     layout = layout_of(args.trial)
     lines = describe(trial, task)
     if layout is not None:

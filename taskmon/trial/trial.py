@@ -15,10 +15,14 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from taskmon.errors import TrialError
+
+if TYPE_CHECKING:
+    from taskmon.task.model import TaskModel
 
 #: Names of the well-known sensor streams.
 JOINT_POSITIONS = "joint_positions"
@@ -281,3 +285,30 @@ def action_segments(actions: np.ndarray) -> list[tuple[int, int, int]]:
     starts = np.concatenate([[0], change])
     ends = np.concatenate([change - 1, [len(actions) - 1]])
     return [(int(actions[s]), int(s), int(e)) for s, e in zip(starts, ends)]
+
+
+def check_action_labels(trial: Trial, task: TaskModel, folder: str | Path | None = None) -> None:
+    """Refuse per-frame robot action ids that are not actions of ``task``.
+
+    A label outside the task's ids is a silent wrong result elsewhere: that
+    stretch is never tracked as an action of the task. ``folder`` names the
+    trial in the error (its ``robot_actions.npy``).
+
+    >>> from taskmon.task import load_task
+    >>> task = load_task("handover_r2h")
+    >>> trial = Trial(name="t", frame_times=np.arange(3) / 10, actions=np.array([0, 1, 99]))
+    >>> try:
+    ...     check_action_labels(trial, task, "t")
+    ... except TrialError as err:
+    ...     print(err)
+    t/robot_actions.npy: action id 99 at frame 2 is not an action of task 'handover_r2h' (its ids: 0, 1, 2, 3, 4)
+    """
+    if trial.actions is None or len(trial.actions) == 0:
+        return
+    known = sorted(a.id for a in task.actions)
+    bad = np.flatnonzero(~np.isin(np.asarray(trial.actions), known))
+    if len(bad):
+        base = Path(folder) if folder is not None else Path(trial.name)
+        raise TrialError(f"{base / 'robot_actions.npy'}: action id {int(trial.actions[bad[0]])} at frame "
+                         f"{int(bad[0])} is not an action of task {task.task!r} "
+                         f"(its ids: {', '.join(str(i) for i in known)})")
