@@ -10,13 +10,22 @@ judged from the outside: its exit code, its output and the files it left.
 - **silent**: exit 0 on an input that should have been refused;
 - **ok**: exit 0 where success is right (a stale lock taken over, ``--force``);
 - **lost file**: the probe's own check of the files at final paths failed
-  (a truncated file, a stale file left beside new ones, an old file lost).
+  (a truncated file, a stale file left beside new ones, an old file lost);
+- **expected exit** / **wrong exit**: a probe that expects a documented exit code (3: a batch with a bad
+  trial went on with the others) got it or not;
+- **silent wrong result**: exit 0, but the probe's check of the result failed (NaN readings not counted,
+  a stall not in ``health.stalls``); **pickle executed**: a pickle's payload ran;
+- **killed, files whole**: a run killed with SIGKILL left only files that parse at final paths.
+
+The families (docs/reliability.md has the list): yaml, trial, model, bag,
+batch, folders, pipeline (disk full), kill (SIGKILL at seeded random points
+of monitor and fit), monitor (a stalling detector, through the Python API).
 
     python benchmarks/bad_inputs.py             # the table; exit 1 when a probe fails
     python benchmarks/bad_inputs.py --json out.json --keep /tmp/probes
 
-About 3 minutes on two cores: it simulates a small dataset and fits a
-models folder first, then damages copies of them.
+About 5 minutes on two cores: it simulates a small dataset and fits a
+models folder (expectations and hmm) first, then damages copies of them.
 """
 
 from __future__ import annotations
