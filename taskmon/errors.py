@@ -68,6 +68,17 @@ class PluginError(TaskmonError):
     """A detector plugin cannot be found, loaded or configured."""
 
 
+class ConfigError(TaskModelError, PluginError, ValueError):
+    """A detector's or feature's ``config`` does not validate against the plugin's config model.
+
+    Raised when a plugin is built from code (``HMMDetector(task, {"mode": "both"})``); a task YAML's
+    configs are checked first and reported at ``file:line:col`` as a :class:`TaskModelError`, a saved
+    detector.json's as a :class:`ModelFileError`. It is a task model error (the task's ``config:`` is
+    wrong); it is also a :class:`PluginError` and a ``ValueError``, which plugins raised for bad
+    configs before the configs were typed, so code that caught those still catches it.
+    """
+
+
 @dataclass
 class ProblemList:
     """Collects problems while checking an input, then raises them together."""

@@ -242,7 +242,7 @@ def test_replay_and_entry_point():
     detector = ExpectationDetector(make_task())
     scores = [s for _, s in replay(detector, make_trial(NOMINAL))]
     assert len(scores) == 90 and all(s.value == 0.0 for s in scores)
-    assert detector.modalities == ("gripper", "joints", "wrench")
+    assert detector.needed_modalities() == ("gripper", "joints", "wrench")
 
 
 def test_save_and_load_roundtrip(tmp_path):

@@ -117,9 +117,9 @@ def test_entry_point_and_fit_info(fitted: tuple[HMMDetector, list[Trial]]) -> No
     assert info["trials"] == 10 and info["seconds"] > 0 and info["cv_folds"] == 3
     assert "wrench_hp.fx" in info["features"] and "joint_speed" in info["features"]
     assert set(detector.calibration.per_action) == {1, 2, 3}
-    assert detector.modalities == ("wrench", "gripper", "joints") and detector.features == ()
+    assert detector.needed_modalities() == ("wrench", "gripper", "joints") and detector.features == ()
     only_wrench = HMMDetector(make_task(), {"signals": ["wrench_hp"]})
-    assert only_wrench.modalities == ("wrench",)  # a missing gripper reading must not silence it
+    assert only_wrench.needed_modalities() == ("wrench",)  # a missing gripper reading must not silence it
 
 
 def test_nominal_trials_pass_and_an_impact_is_flagged_in_its_action(fitted: tuple[HMMDetector, list[Trial]]) -> None:

@@ -75,7 +75,7 @@ def test_predicates_come_from_the_expectations() -> None:
     detector = PredicateChainDetector(make_task())
     assert detector.action_predicates == {1: [0], 2: [0, 1], 3: [2]}
     assert detector._names[2] == ["holding", "weight_felt"]  # each action names it its own way
-    assert detector.modalities == ("wrench", "gripper")  # not tactile: the monitor would skip it without
+    assert detector.needed_modalities() == ("wrench", "gripper")  # not tactile: the monitor would skip it without
 
 
 def test_nominal_runs_and_a_biased_sensor_pass(fitted: PredicateChainDetector) -> None:

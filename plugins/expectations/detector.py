@@ -21,6 +21,9 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
+from pydantic import Field
+
+from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import (
     DEFAULT_TARGET_FPR,
     Calibration,
@@ -48,6 +51,15 @@ def violations_score(violations: list[Violation]) -> Score:
                  details={"violations": names, "items": [v.to_json() for v in violations]})
 
 
+class ExpectationConfig(DetectorConfig):
+    """Settings of the ``expectations`` detector."""
+
+    check_order: bool = Field(default=True, description="Flag an action that starts out of the action graph's order.")
+    check_durations: bool = Field(default=True, description="Flag an action that runs outside its duration bounds.")
+    joint_names: list[str] = Field(default_factory=list,
+                                   description="Joint names when the observations carry none (joint.<name> signals).")
+
+
 class ExpectationDetector(Detector):
     """Checks the task's expectations, durations and action order at every frame."""
 
@@ -56,23 +68,21 @@ class ExpectationDetector(Detector):
     modalities: ClassVar[tuple[str, ...]] = ("joints", "wrench", "gripper", "tactile")
     features: ClassVar[tuple[str, ...]] = ()
     per_action_thresholds: ClassVar[bool] = False
+    config_model: ClassVar[type[DetectorConfig]] = ExpectationConfig
+    config: ExpectationConfig
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:
         super().__init__(task, config, instance_name)
-        self.checker = ExpectationChecker(task, joint_names=tuple(self.config["joint_names"]),
-                                          check_order=bool(self.config["check_order"]),
-                                          check_durations=bool(self.config["check_durations"]))
-        # What this instance reads depends on the task's expectations (an instance attribute shadows the
-        # class default, which lists everything the plugin can read).
-        self.modalities = self.checker.modalities  # type: ignore[misc]
+        self.checker = ExpectationChecker(task, joint_names=tuple(self.config.joint_names),
+                                          check_order=self.config.check_order,
+                                          check_durations=self.config.check_durations)
         self.calibration = self.fixed_calibration()
         self.fitted = True
 
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        return {"check_order": True, "check_durations": True,
-                "joint_names": []}  # fallback when observations carry no joint names
+    def needed_modalities(self) -> tuple[str, ...]:
+        """Only the modalities the task's expectations read (the class lists all the plugin can read)."""
+        return tuple(self.checker.modalities)
 
     @staticmethod
     def fixed_calibration(target_fpr: float = DEFAULT_TARGET_FPR) -> Calibration:

@@ -24,9 +24,10 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
+from pydantic import Field
 from scipy.stats import norm
 from taskmon_plugins.hmm.features import FeatureLayout, FrameFeatures, Normaliser, choose_layout
 from taskmon_plugins.hmm.fitting import fit_with_bic
@@ -38,6 +39,7 @@ from taskmon_plugins.hmm.progress import (
     time_bin,
 )
 
+from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import (
     DEFAULT_TARGET_FPR,
     Calibration,
@@ -82,56 +84,62 @@ class ActionModel:
     fit_seconds: float = 0.0
 
 
+class HMMConfig(DetectorConfig):
+    """Settings of the ``hmm`` detector."""
+
+    mode: Literal["per_action", "per_task"] = Field(default="per_action", description=(
+        "per_action: one HMM per action; per_task: one HMM whose states are conditioned on the action."))
+    n_states: int | list[int] | Literal["bic"] = Field(default=5, description=(
+        "Hidden states: an integer, a list of candidates (BIC picks), or bic (3, 5, 8)."))
+    n_iter: int = Field(default=30, ge=1, description="EM iterations.")
+    min_covar: float = Field(default=0.05, gt=0, description="Variance floor in normalised units.")
+    seed: int = Field(default=0, description="Seed of the EM initialisation.")
+    signals: list[str] | None = Field(default=None, description=(
+        "Signal families (wrench, wrench_hp, gripper, joint_velocities, joint_speed, flow); "
+        "null: wrench, wrench_hp, gripper, joint_speed, flow."))
+    joints: list[str] | None = Field(default=None, description=(
+        "Joint names for joint velocities; null: every joint that moved in training."))
+    tare: bool = Field(default=True, description="Subtract the force-torque reading at the start of the trial.")
+    tare_s: float = Field(default=0.5, ge=0, description="Seconds averaged for the tare.")
+    hp_s: float = Field(default=0.2, gt=0, description="Time constant of the wrench high-pass (wrench_hp), s.")
+    score: Literal["window", "cumulative"] = Field(default="window", description=(
+        "window: log-likelihood over the last window_s; cumulative: since the action started."))
+    window_s: float = Field(default=1.0, gt=0, description="Scoring window in seconds.")
+    threshold: Literal["progress", "fixed"] = Field(default="progress", description=(
+        "progress: calibrated thresholds per progress bin (Park et al.); fixed: fixed_threshold."))
+    fixed_threshold: float = Field(default=4.0, description="Threshold in z units, for threshold: fixed.")
+    progress_by: Literal["time", "states"] = Field(default="time", description=(
+        "time: elapsed-fraction bins; states: state-posterior clusters."))
+    progress_bins: int = Field(default=10, ge=1, description="Progress bins of the thresholds.")
+    sigma_floor: float = Field(default=0.05, ge=0, description="Floor of the per-bin spread.")
+    cv_folds: int = Field(default=5, ge=0, description="Cross-validation folds for the calibration maxima.")
+    margin: float = Field(default=0.25, description="Calibrated thresholds are raised by this fraction.")
+    calibrate_with_training: bool = Field(default=True, description=(
+        "Add the training trials' cross-validated maxima to the calibration."))
+    occupancy: bool = Field(default=True, description="Also score state occupancy longer than nominal.")
+    occupancy_margin: float = Field(default=0.5, ge=0, description="Fraction above the nominal occupancy tolerated.")
+    occupancy_slack_s: float = Field(default=1.0, ge=0, description="Seconds above the nominal occupancy tolerated.")
+    actions: list[str] | None = Field(default=None, description=(
+        "Action names to model; null: every action with training frames."))
+    task_action_weight: float = Field(default=3.0, description="per_task: scale of the action one-hot code.")
+
+
 class HMMDetector(Detector):
     """Gaussian HMM of nominal executions with progress-conditioned thresholds."""
 
     name: ClassVar[str] = "hmm"
     version: ClassVar[str] = "1"
     modalities: ClassVar[tuple[str, ...]] = ("wrench", "gripper", "joints")
+    #: optical flow enters the model when the task has video and the flow feature is installed
+    optional_modalities: ClassVar[tuple[str, ...]] = ("video",)
     per_action_thresholds: ClassVar[bool] = True
 
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        return {
-            "mode": "per_action",  # or per_task (one HMM, states conditioned on the action)
-            "n_states": 5,  # an integer, a list of candidates (BIC picks), or "bic" (3, 5, 8)
-            "n_iter": 30,
-            "min_covar": 0.05,  # variance floor in normalised units
-            "seed": 0,
-            "signals": None,  # families (features.FAMILIES); None: wrench, wrench_hp, gripper, joint_speed, flow
-            "joints": None,  # joint names for joint velocities; None: every joint that moved in training
-            "tare": True,  # subtract the force-torque reading at the start of the trial
-            "tare_s": 0.5,
-            "hp_s": 0.2,  # time constant of the wrench high-pass (wrench_hp)
-            "score": "window",  # or cumulative
-            "window_s": 1.0,
-            "threshold": "progress",  # progress (Park et al., calibrated) or fixed
-            "fixed_threshold": 4.0,  # z units, for threshold: fixed
-            "progress_by": "time",  # time (elapsed fraction bins) or states (state-posterior clusters)
-            "progress_bins": 10,
-            "sigma_floor": 0.05,
-            "cv_folds": 5,
-            "margin": 0.25,  # calibrated thresholds are raised by this fraction
-            "calibrate_with_training": True,  # add the training trials' cross-validated maxima to calibration
-            "occupancy": True,
-            "occupancy_margin": 0.5,
-            "occupancy_slack_s": 1.0,
-            "actions": None,  # action names to model; None: every action with training frames
-            "task_action_weight": 3.0,  # per_task: scale of the action one-hot code
-        }
+    config_model: ClassVar[type[DetectorConfig]] = HMMConfig
+    config: HMMConfig
 
     def __init__(self, task: Any, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:
         super().__init__(task, config, instance_name)
-        c = self.config
-        if c["mode"] not in ("per_action", "per_task"):
-            raise ValueError(f"mode must be per_action or per_task, not {c['mode']!r}")
-        if c["score"] not in ("window", "cumulative"):
-            raise ValueError(f"score must be window or cumulative, not {c['score']!r}")
-        if c["threshold"] not in ("progress", "fixed"):
-            raise ValueError(f"threshold must be progress or fixed, not {c['threshold']!r}")
-        if c["progress_by"] not in ("time", "states"):
-            raise ValueError(f"progress_by must be time or states, not {c['progress_by']!r}")
         self.layout: FeatureLayout | None = None
         self.normaliser: Normaliser | None = None
         self.models: dict[int, ActionModel] = {}
@@ -146,8 +154,9 @@ class HMMDetector(Detector):
         self._declare_inputs()
 
     def _declare_inputs(self) -> None:
-        """Modalities and features this instance reads: the monitor skips a detector whose inputs are missing,
-        so it must not claim a stream it does not use (the gripper, when only the wrench is modelled)."""
+        """Modalities (:meth:`needed_modalities`) and features this instance reads: the monitor skips a detector
+        whose needed inputs are missing, so it must not claim a stream it does not use (the gripper, when
+        only the wrench is modelled)."""
         if self.layout is None:
             wanted = set(self.config.get("signals") or ["wrench", "gripper", "joint_speed", "flow"])
         else:
@@ -161,8 +170,11 @@ class HMMDetector(Detector):
             modalities.append("joints")
         if "flow" in wanted and (self.layout is not None and self.layout.use_flow):
             modalities.append("video")
-        self.modalities = tuple(m for m in modalities if m in self.task.modalities)
+        self._needed = tuple(m for m in modalities if m in self.task.modalities)
         self.features = ("flow",) if self.layout is not None and self.layout.use_flow else ()
+
+    def needed_modalities(self) -> tuple[str, ...]:
+        return self._needed
 
     # -- features -------------------------------------------------------------------------------
     @property

@@ -22,11 +22,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
+from pydantic import Field
 from taskmon_plugins.expectations.signals import SignalReader, signal_reader
 
+from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import (
     DEFAULT_TARGET_FPR,
     Calibration,
@@ -37,6 +39,7 @@ from taskmon.detectors.contract import (
     Threshold,
 )
 from taskmon.errors import TaskmonError
+from taskmon.features.config import PluginConfig
 from taskmon.observation import ActionState, Observation, observations_from_trial
 from taskmon.trial.trial import Trial
 
@@ -146,6 +149,32 @@ def encode(state: Sequence[bool | None]) -> str:
     return "".join("?" if v is None else ("1" if v else "0") for v in state)
 
 
+class PredicateSetting(PluginConfig):
+    """One predicate of ``predicates``: a signal within bounds."""
+
+    name: str = Field(description="Name of the predicate in evidence.")
+    signal: str = Field(description="Signal it reads (wrench.fz, gripper, joint.<name>, tactile...).")
+    above: float | None = Field(default=None, description="True while the signal is above this.")
+    below: float | None = Field(default=None, description="True while the signal is below this.")
+    tare: bool = Field(default=False, description="Subtract the signal's value at the start of the trial.")
+
+
+class PredicateChainConfig(DetectorConfig):
+    """Settings of the ``predicate_chain`` detector."""
+
+    predicates: list[PredicateSetting] | None = Field(default=None, description=(
+        "Predicates as {name, signal, above, below, tare}; null: the task's expectations."))
+    debounce_s: float = Field(default=0.15, ge=0, description="A predicate must hold this long to change state, s.")
+    tare_s: float = Field(default=0.5, ge=0, description="Seconds averaged to tare tared signals.")
+    smoothing: float = Field(default=0.5, ge=0, description="Additive (Laplace) smoothing of transition counts.")
+    min_probability: float = Field(default=0.1, gt=0, le=1, description=(
+        "A transition less likely than this is an anomaly."))
+    hold_s: float = Field(default=0.5, ge=0, description="How long a surprising transition keeps its score, s.")
+    scope: Literal["action", "task"] = Field(default="action", description=(
+        "action: each action's chain uses its own expectations; task: all predicates."))
+    score_starts: bool = Field(default=False, description="Also score the state an action starts in (timing-sensitive).")
+
+
 class PredicateChainDetector(Detector):
     """Flags predicate-state transitions that nominal executions of the action did not make."""
 
@@ -154,18 +183,8 @@ class PredicateChainDetector(Detector):
     modalities: ClassVar[tuple[str, ...]] = ("wrench", "gripper", "joints", "tactile")
     per_action_thresholds: ClassVar[bool] = False
 
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        return {
-            "predicates": None,  # list of {name, signal, above, below, tare}; None: the task's expectations
-            "debounce_s": 0.15,
-            "tare_s": 0.5,
-            "smoothing": 0.5,  # additive (Laplace) smoothing of transition counts
-            "min_probability": 0.1,  # a transition less likely than this is an anomaly
-            "hold_s": 0.5,  # how long a surprising transition keeps its score
-            "scope": "action",  # action: each action's chain uses its own expectations; task: all predicates
-            "score_starts": False,  # also score the state an action starts in (timing-sensitive)
-        }
+    config_model: ClassVar[type[DetectorConfig]] = PredicateChainConfig
+    config: PredicateChainConfig
 
     def __init__(self, task: Any, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:
@@ -173,8 +192,6 @@ class PredicateChainDetector(Detector):
         self.predicates = task_predicates(task, self.config.get("predicates"))
         if not self.predicates:
             raise ValueError("no predicates: the task has no expectations and config 'predicates' is empty")
-        if self.config["scope"] not in ("action", "task"):
-            raise ValueError(f"scope must be action or task, not {self.config['scope']!r}")
         self.action_predicates = self._action_predicates()
         self._declare_inputs()
         # counts[action][from][to]; start[action][state]
@@ -190,9 +207,12 @@ class PredicateChainDetector(Detector):
         self._last_event: tuple[float, Score] | None = None
 
     def _declare_inputs(self) -> None:
-        """Only the modalities the predicates read (the monitor skips a detector whose inputs are missing)."""
+        """Only the modalities the predicates read (the monitor skips a detector whose needed inputs are missing)."""
         used = {signal_reader(p.signal).modality for p in self.predicates}
-        self.modalities = tuple(m for m in ("wrench", "gripper", "joints", "tactile") if m in used)
+        self._needed = tuple(m for m in self.modalities if m in used)
+
+    def needed_modalities(self) -> tuple[str, ...]:
+        return self._needed
 
     def _action_predicates(self) -> dict[int, list[int]]:
         """Per action, the indices of the predicates its chain watches (and, in ``_names``, what it calls them)."""

@@ -9,11 +9,21 @@ pushed arm, or something in front of the body, raises it. Kinematic.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
+from pydantic import Field
 
+from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import Detector, FrameContext, Score
+
+
+class BodyResidualConfig(DetectorConfig):
+    """Settings of the ``body_residual`` detector."""
+
+    min_pixels: int = Field(default=50, ge=0, description="Fewest body pixels (after erosion) to give an opinion.")
+    erode_px: int = Field(default=2, ge=0, description=(
+        "Erode the body mask by this many pixels: its dilated rim holds background flow."))
 
 
 class BodyResidualDetector(Detector):
@@ -23,10 +33,8 @@ class BodyResidualDetector(Detector):
     features: ClassVar[tuple[str, ...]] = ("flow", "body")
     kinematic: ClassVar[bool] = True
     per_action_thresholds: ClassVar[bool] = False
-
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        return {"min_pixels": 50, "erode_px": 2}
+    config_model: ClassVar[type[DetectorConfig]] = BodyResidualConfig
+    config: BodyResidualConfig
 
     def score_frame(self, context: FrameContext) -> Score | None:
         frame = context.features.get("flow")
@@ -36,13 +44,13 @@ class BodyResidualDetector(Detector):
         if body.mask.shape != frame.flow.shape[:2]:
             return None
         mask = body.mask
-        erode = int(self.config["erode_px"])
+        erode = self.config.erode_px
         if erode > 0:  # the dilated mask's rim holds background flow; keep the body's interior
             import cv2
 
             kernel = np.ones((2 * erode + 1, 2 * erode + 1), np.uint8)
             mask = cv2.erode(mask.astype(np.uint8), kernel).astype(bool)
-        if int(mask.sum()) < int(self.config["min_pixels"]):
+        if int(mask.sum()) < self.config.min_pixels:
             return None
         observed = np.median(frame.flow[mask], axis=0)
         expected = np.median(body.flow[mask], axis=0)

@@ -10,9 +10,19 @@ an alarm of this detector alone makes the fused score 1 (Eq. 4.9).
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
+from pydantic import Field
+
+from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import Detector, FrameContext, Score
+
+
+class CameraResidualConfig(DetectorConfig):
+    """Settings of the ``camera_residual`` detector."""
+
+    min_confidence: float = Field(default=0.0, ge=0.0, description=(
+        "Registration confidence below which the observed image motion is unreliable (no opinion)."))
 
 
 class CameraResidualDetector(Detector):
@@ -22,18 +32,15 @@ class CameraResidualDetector(Detector):
     features: ClassVar[tuple[str, ...]] = ("registration", "expected_camera_motion")
     kinematic: ClassVar[bool] = True
     per_action_thresholds: ClassVar[bool] = False
-
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        # below this registration confidence the observed motion is unreliable (no opinion)
-        return {"min_confidence": 0.0}
+    config_model: ClassVar[type[DetectorConfig]] = CameraResidualConfig
+    config: CameraResidualConfig
 
     def score_frame(self, context: FrameContext) -> Score | None:
         observed = context.features.get("registration")
         expected = context.features.get("expected_camera_motion")
         if observed is None or expected is None:
             return None
-        if observed.confidence < float(self.config["min_confidence"]):
+        if observed.confidence < self.config.min_confidence:
             return None
         dx, dy = observed.tx - expected.tx, observed.ty - expected.ty
         value = abs(dx) + abs(dy)

@@ -15,23 +15,74 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar, Literal
 
 import cv2
 import numpy as np
+from pydantic import Field
 
 from taskmon.features.cache import Feature, FeatureCache
+from taskmon.features.config import FeatureConfig
 from taskmon.observation import Observation
 from taskmon.robot.projection import body_mask, expected_body_flow
 from taskmon.task.model import TaskModel
 
-from .flow import FlowConfig, FlowEngine, prepare
+from .flow import DIS_PRESETS, FlowConfig, FlowEngine, prepare
 from .kinematics import DEFAULT_DEPTH_M, CameraPoses, expected_similarity, intrinsics_at, working_size
 from .memo import MEMO, digest
 from .registration import FourierMellin, from_flow
 from .similarity import Similarity
 
 DEFAULT_WIDTH = 320
+
+
+class FlowSettings(FeatureConfig):
+    """Settings of the ``flow`` feature (``features: {flow: {...}}`` in the task YAML)."""
+
+    method: Literal["dis", "farneback", "tvl1"] = Field(default=FlowConfig.method, description=(
+        "DIS (OpenCV), Farneback, or TV-L1 (needs opencv-contrib)."))
+    preset: Literal[tuple(DIS_PRESETS)] = Field(  # type: ignore[valid-type]
+        default=FlowConfig.preset, description="DIS preset: " + ", ".join(DIS_PRESETS) + ".")
+    equalize: bool = Field(default=FlowConfig.equalize, description="Equalise the grey frames' histograms first.")
+    width: int = Field(default=DEFAULT_WIDTH, ge=0, description=(
+        "Working width; wider frames are downscaled (0: native)."))
+    finest_scale: int = Field(default=FlowConfig.finest_scale, ge=-1, description=(
+        "DIS pyramid level the flow stops at (1 sees small moving objects; -1: the preset's)."))
+
+
+class CameraPoseSettings(FeatureConfig):
+    """Where the camera pose comes from (features that need it)."""
+
+    pose_source: Literal["auto", "recorded", "kinematics"] = Field(default="auto", description=(
+        "recorded camera poses, forward kinematics of the joints, or auto (recorded when present)."))
+    joint_names: list[str] | None = Field(default=None, description=(
+        "Joint names when the observations carry none."))
+
+
+class BodySettings(CameraPoseSettings):
+    """Settings of the ``body`` feature."""
+
+    width: int = Field(default=DEFAULT_WIDTH, ge=0, description="Working width of the mask and flow (0: native).")
+    source: Literal["auto", "urdf", "rendered"] = Field(default="auto", description=(
+        "Body from the URDF at the joint positions, from rendered body images, or auto."))
+    dilate_px: int = Field(default=2, ge=0, description="Dilate the body mask by this many pixels.")
+
+
+class ExpectedCameraMotionSettings(CameraPoseSettings):
+    """Settings of the ``expected_camera_motion`` feature."""
+
+    width: int = Field(default=DEFAULT_WIDTH, ge=0, description="Working width (0: native).")
+    depth: float = Field(default=DEFAULT_DEPTH_M, gt=0, description="Depth of the static scene, m.")
+    rotation: bool = Field(default=True, description="Include the camera's rotation.")
+
+
+class RegistrationSettings(FeatureConfig):
+    """Settings of the ``registration`` feature."""
+
+    method: Literal["flow", "fourier_mellin"] = Field(default="flow", description=(
+        "flow: RANSAC similarity fit to the dense flow (about 1 ms); fourier_mellin (thesis; about 10 ms)."))
+    mask_body: bool = Field(default=True, description="Leave the robot's body out of the registration.")
+    angles: int = Field(default=360, ge=1, description="Angular resolution of fourier_mellin.")
 
 
 @dataclass
@@ -62,10 +113,12 @@ class OpticalFlowFeature(Feature):
 
     name = "flow"
     stateful = True
+    config_model: ClassVar[type[FeatureConfig]] = FlowSettings
+    config: FlowSettings
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(task, config)
-        self.settings = FlowConfig.from_mapping({"width": DEFAULT_WIDTH, **self.config})
+        self.settings = FlowConfig.from_mapping(dict(self.config))
         self.engine = FlowEngine(self.settings)
         self._previous: np.ndarray | None = None
 
@@ -100,6 +153,8 @@ class BodyProjectionFeature(Feature):
 
     name = "body"
     stateful = True
+    config_model: ClassVar[type[FeatureConfig]] = BodySettings
+    config: BodySettings
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(task, config)
@@ -178,6 +233,8 @@ class ExpectedCameraMotionFeature(Feature):
 
     name = "expected_camera_motion"
     stateful = True
+    config_model: ClassVar[type[FeatureConfig]] = ExpectedCameraMotionSettings
+    config: ExpectedCameraMotionSettings
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(task, config)
@@ -211,6 +268,8 @@ class RegistrationFeature(Feature):
     name = "registration"
     requires = ("flow", "body")
     stateful = True
+    config_model: ClassVar[type[FeatureConfig]] = RegistrationSettings
+    config: RegistrationSettings
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(task, config)

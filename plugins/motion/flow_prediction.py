@@ -21,11 +21,13 @@ import math
 from collections import deque
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
+from pydantic import Field, field_validator
 
+from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import Detector, FrameContext, ProgressCallback, Score
 from taskmon.errors import TaskmonError
 from taskmon.features.cache import FeatureCache
@@ -51,34 +53,49 @@ def _torch_threads(n: int) -> Iterator[None]:
             torch.set_num_threads(before)
 
 
+class FlowPredictionConfig(DetectorConfig):
+    """Settings of the ``flow_prediction`` detector."""
+
+    model: Literal["punet", "copy"] = Field(default="punet", description=(
+        "punet: the probabilistic U-Net predicts the next flows; copy: the last flow is the prediction (baseline)."))
+    variant: Literal[VARIANTS] = Field(  # type: ignore[valid-type]
+        default="masked", description="Which flow the network sees: " + ", ".join(VARIANTS) + ".")
+    preset: Literal["small", "thesis"] = Field(default="small", description="Network size (thesis: the thesis' net).")
+    A: int = Field(default=5, ge=1, description="Past flows the network reads.")
+    B: int = Field(default=4, ge=0, description="Future flows it predicts.")
+    M: int = Field(default=1, ge=1, description="Latent samples per prediction.")
+    size: int | None = Field(default=None, ge=8, description="Input side in pixels; null: 64 for thesis, 32 for small.")
+    seed: int = Field(default=0, description="Seed of the network's initialisation and noise.")
+    max_train_pairs: int = Field(default=6000, ge=1, description="Training pairs kept (a random subset beyond).")
+    network: dict[str, Any] = Field(default_factory=dict, description="Overrides of the preset's network settings.")
+    max_train_s: float | None = Field(default=600, ge=0, description="Training time budget in seconds (0 or null: none).")
+    threads: int = Field(default=1, ge=0, description="Torch threads while scoring (0: torch's default).")
+    train_threads: int = Field(default=1, ge=0, description="Torch threads while training (0: torch's default).")
+
+    @field_validator("network")
+    @classmethod
+    def _known_network_settings(cls, value: dict[str, Any]) -> dict[str, Any]:
+        unknown = sorted(set(value) - set(PUNetConfig.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"unknown network setting(s) {unknown} (known: {', '.join(PUNetConfig.__dataclass_fields__)})")
+        return value
+
+
 class FlowPredictionDetector(Detector):
     name: ClassVar[str] = "flow_prediction"
     version: ClassVar[str] = "1"
     modalities: ClassVar[tuple[str, ...]] = ("video",)
     features: ClassVar[tuple[str, ...]] = ("flow", "registration", "body")
     per_action_thresholds: ClassVar[bool] = False
-
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        return {"model": "punet", "variant": "masked", "preset": "small", "A": 5, "B": 4, "M": 1,
-                "size": None, "seed": 0, "max_train_pairs": 6000, "network": {}, "max_train_s": 600,
-                "threads": 1, "train_threads": 1}
+    config_model: ClassVar[type[DetectorConfig]] = FlowPredictionConfig
+    config: FlowPredictionConfig
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:
         super().__init__(task, config, instance_name)
-        variant = str(self.config["variant"])
-        if variant not in VARIANTS:
-            raise TaskmonError(f"detectors.{self.instance_name}.config.variant: unknown variant {variant!r} "
-                               f"({', '.join(VARIANTS)})")
-        if self.config["model"] not in ("punet", "copy"):
-            raise TaskmonError(f"detectors.{self.instance_name}.config.model: {self.config['model']!r} is not "
-                               f"punet or copy")
-        preset = {"small": SMALL, "thesis": THESIS}.get(str(self.config["preset"]))
-        if preset is None:
-            raise TaskmonError(f"detectors.{self.instance_name}.config.preset: {self.config['preset']!r} is not "
-                               f"small or thesis")
-        self.network_config = PUNetConfig.from_mapping({**preset, **dict(self.config.get("network") or {})})
+        variant = self.config.variant
+        preset = {"small": SMALL, "thesis": THESIS}[self.config.preset]
+        self.network_config = PUNetConfig.from_mapping({**preset, **self.config.network})
         self.features = VARIANT_FEATURES[variant]  # type: ignore[misc]  # what this instance reads
         # input size: the thesis' 64x64 with its network, 32x32 with the small default
         self.size = int(self.config["size"] or (64 if self.config["preset"] == "thesis" else 32))

@@ -48,7 +48,9 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+from pydantic import Field
 
+from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import (
     DEFAULT_TARGET_FPR,
     Calibration,
@@ -83,6 +85,34 @@ class RegionStats:
     count: np.ndarray  # (bins,)
 
 
+class MotionExpectationConfig(DetectorConfig):
+    """Settings of the ``motion_expectation`` detector."""
+
+    bins: int = Field(default=10, ge=1, description="Progress bins per action for the nominal region statistics.")
+    whole_image: bool = Field(default=True, description="Also watch the whole image as one region.")
+    whole_image_weight: float = Field(default=0.8, ge=0, description="Weight of the whole image's deviation.")
+    moving_px: float = Field(default=0.5, ge=0, description="Per-pixel residual flow below this is noise (px).")
+    floor_px: float = Field(default=0.02, ge=0, description=(
+        "Added to spreads so that a perfectly still nominal region does not divide by 0 (px)."))
+    reference_width: float = Field(default=320, gt=0, description=(
+        "moving_px and floor_px are pixels of a frame this wide; other working widths scale them."))
+    missing_weight: float = Field(default=1.0, ge=0, description="Weight of expected motion that did not happen.")
+    compensate_camera: bool = Field(default=True, description="Subtract the camera's own motion from the flow.")
+    smooth: float = Field(default=0.5, ge=0, lt=1, description="EMA factor on the per-frame magnitude (0: none).")
+    peak_fraction: float = Field(default=0.01, gt=0, le=1, description=(
+        "A region's peak is the magnitude exceeded by this fraction of its pixels."))
+    window: int = Field(default=15, ge=1, description=(
+        "Raw score = mean deviation over the last this many frames (causal): a failure lasts, noise flickers."))
+    max_frame_deviation: float = Field(default=10.0, gt=0, description=(
+        "A frame's deviation enters the window capped, so one huge frame does not hold the score up."))
+    extrapolate_missing: bool = Field(default=True, description=(
+        "Past the nominal duration the expected accumulated motion keeps growing at the nominal rate."))
+    carry_missing: bool = Field(default=True, description="Motion still missing at an action's end floors the next "
+                                "action's score.")
+    calibration_folds: int = Field(default=5, ge=0, description=(
+        "Calibration also scores each fold of the training trials with statistics learned without it."))
+
+
 class MotionExpectationDetector(Detector):
     name: ClassVar[str] = "motion_expectation"
     version: ClassVar[str] = "1"
@@ -91,33 +121,8 @@ class MotionExpectationDetector(Detector):
     per_action_thresholds: ClassVar[bool] = False
     # per progress bin mean and spread of each region's motion: a handful of executions is too few
     recommended_nominal_trials: ClassVar[int] = 12
-
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        return {
-            "bins": 10,
-            "whole_image": True,
-            "whole_image_weight": 0.8,
-            "moving_px": 0.5,  # per-pixel residual below this is noise
-            "floor_px": 0.02,  # added to spreads so a perfectly still nominal region does not divide by 0
-            # moving_px and floor_px are pixels of a frame this wide; other working sizes scale them
-            "reference_width": 320,
-            "missing_weight": 1.0,
-            "compensate_camera": True,
-            "smooth": 0.5,  # EMA factor on the per-frame magnitude (0 = none)
-            "peak_fraction": 0.01,  # "peak" = magnitude exceeded by this fraction of the region's pixels
-            # raw score = mean deviation over the last `window` frames (causal): a failure lasts, noise flickers
-            "window": 15,
-            # a frame's deviation enters the window capped: one huge frame must not hold the score up for
-            # a whole window after the event has ended
-            "max_frame_deviation": 10.0,
-            # past the nominal duration the expected accumulated motion keeps growing at the nominal rate
-            "extrapolate_missing": True,
-            # motion still missing at an action's end floors the next action's score
-            "carry_missing": True,
-            # calibration also scores each fold of the training trials with statistics learned without it
-            "calibration_folds": 5,
-        }
+    config_model: ClassVar[type[DetectorConfig]] = MotionExpectationConfig
+    config: MotionExpectationConfig
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:

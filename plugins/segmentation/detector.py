@@ -17,16 +17,64 @@ head needs examples of every failure mode.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
+from pydantic import Field, model_validator
 from taskmon_plugins.segmentation.model import DEFAULTS, OnlineRunner, SegmentationModel
 
+from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import Detector, FrameContext, ProgressCallback, Score
 from taskmon.errors import PluginError
 from taskmon.metrics.segmentation import accuracy_by_progress, outcome_accuracy, segmentation_scores
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial, action_segments
+
+
+class SegmentationConfig(DetectorConfig):
+    """Settings of the ``segmentation`` detector: the causal MS-TCN and its training (defaults: model.DEFAULTS)."""
+
+    variant: Literal["B"] = Field(default="B", description=(
+        "B: frame-wise network (the monitor runs online; variant A is in the benchmarks)."))
+    causal: bool = Field(default=True, description="Causal convolutions; must be true for the monitor.")
+    stages: int = Field(default=DEFAULTS["stages"], ge=1, description="MS-TCN refinement stages.")
+    layers: int = Field(default=DEFAULTS["layers"], ge=1, description="Dilated layers per stage.")
+    channels: int = Field(default=DEFAULTS["channels"], ge=1, description="Channels per layer.")
+    dropout: float = Field(default=DEFAULTS["dropout"], ge=0, lt=1, description="Dropout.")
+    modalities: list[Literal["rgb", "flow", "wrench", "gripper", "joints"]] = Field(
+        default_factory=lambda: list(DEFAULTS["modalities"]), description="Inputs of the network.")
+    heads: list[Literal["outcome", "human", "robot"]] = Field(
+        default_factory=lambda: list(DEFAULTS["heads"]), description="Outputs (heads the task has no classes for "
+        "are left out).")
+    head_weights: dict[str, float] = Field(default_factory=dict, description="Loss weight per head (default 1).")
+    smoothing: float = Field(default=DEFAULTS["smoothing"], ge=0, description="Weight of the smoothing loss.")
+    tau: float = Field(default=DEFAULTS["tau"], gt=0, description="Clip of the smoothing loss.")
+    lr: float = Field(default=DEFAULTS["lr"], gt=0, description="Learning rate.")
+    epochs: int = Field(default=DEFAULTS["epochs"], ge=0, description="Training epochs.")
+    batch_size: int = Field(default=DEFAULTS["batch_size"], ge=1, description="Trials per batch.")
+    val_fraction: float = Field(default=DEFAULTS["val_fraction"], ge=0, lt=1, description="Share held out.")
+    patience: int = Field(default=DEFAULTS["patience"], ge=0, description="Epochs without gain before stopping.")
+    per_action_samples: int = Field(default=DEFAULTS["per_action_samples"], ge=1, description=(
+        "Frames per action for variant A."))
+    backbone: str = Field(default=DEFAULTS["backbone"], description="small_cnn or torchvision:<arch>.")
+    backbone_epochs: int = Field(default=DEFAULTS["backbone_epochs"], ge=0, description="Epochs of small_cnn.")
+    backbone_frames: int = Field(default=DEFAULTS["backbone_frames"], ge=1, description="Frames small_cnn trains on.")
+    backbone_dim: int = Field(default=64, ge=1, description="Feature size of small_cnn.")
+    backbone_size: tuple[int, int] | None = Field(default=None, description=(
+        "Input size of the backbone; null: 64x48 for small_cnn, 224x224 for torchvision."))
+    backbone_weights: str | None = Field(default=None, description="Weights file of a torchvision backbone.")
+    flow_size: tuple[int, int] = Field(default=tuple(DEFAULTS["flow_size"]), description="Flow working size (w, h).")
+    flow_grid: int = Field(default=DEFAULTS["flow_grid"], ge=1, description="Flow pooled on this grid per side.")
+    use_dataset_features: bool = Field(default=DEFAULTS["use_dataset_features"], description=(
+        "Read precomputed features of the dataset when every trial has them."))
+    seed: int = Field(default=DEFAULTS["seed"], description="Seed of training.")
+
+    @model_validator(mode="after")
+    def _online(self) -> SegmentationConfig:
+        if not self.causal:
+            raise ValueError("the monitor runs online, so the network must be causal variant B (causal: true, "
+                             "variant: B); offline variants are in the benchmarks")
+        return self
 
 
 class SegmentationDetector(Detector):
@@ -36,21 +84,16 @@ class SegmentationDetector(Detector):
     version: ClassVar[str] = "1"
     modalities: ClassVar[tuple[str, ...]] = ("video", "wrench", "gripper")
     learns_from_failures: ClassVar[bool] = True
+    config_model: ClassVar[type[DetectorConfig]] = SegmentationConfig
+    config: SegmentationConfig
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:
         super().__init__(task, config, instance_name)
-        if not self.config.get("causal", True) or self.config.get("variant", "B") != "B":
-            raise PluginError("segmentation detector: the monitor runs online, so the network must be causal "
-                              "variant B (causal: true, variant: B); offline variants are in the benchmarks")
-        self.model = SegmentationModel(task, self.config)
+        self.model = SegmentationModel(task, self.config.model_dump(exclude_none=True))
         self._runner: OnlineRunner | None = None
         self._tensors: Mapping[str, np.ndarray] = {}
         self._human: list[tuple[int, int, float, float, list[float]]] = []  # (class, frames, start, end, probs)
-
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        return {**DEFAULTS, "causal": True, "variant": "B"}
 
     # -- learning -------------------------------------------------------------------------------
     def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:

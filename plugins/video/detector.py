@@ -19,11 +19,13 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
+from pydantic import Field
 
+from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import (
     DEFAULT_TARGET_FPR,
     Calibration,
@@ -44,6 +46,8 @@ from .contact import contact_sheet, frames_with_boxes, write_jpeg
 from .models import ClipClassifier, head_layout, streams_of
 from .outcomes import LOSSES, OutcomeSpace, action_onset, outcome_at
 from .rois import action_crop_rois, buffer_scale, downscale
+from .sampling import AUGMENTATIONS, MIN_ACTION_FRAMES, START_JITTER
+from .sampling import MODES as FRAME_SAMPLINGS
 from .training import Example, TrainResult, TrainSettings, loss_function, split_groups, train_classifier
 
 
@@ -67,70 +71,76 @@ class ClipVerdict:
     indices: list[np.ndarray]
 
 
+class VideoClassifierConfig(DetectorConfig):
+    """Settings of the ``video_classifier`` detector (frame selection, model, training, verdicts)."""
+
+    # frame selection (thesis 6.2)
+    sampling: Literal[FRAME_SAMPLINGS] = Field(  # type: ignore[valid-type]
+        default="action_subset", description="Frames of a clip: " + " | ".join(FRAME_SAMPLINGS) + ".")
+    n_frames: int = Field(default=16, ge=1, description="Frames per clip.")
+    size: int = Field(default=64, ge=8, description="Side of the network's input frames, px.")
+    crop: bool = Field(default=True, description="Crop each action's regions of interest.")
+    rois: dict[str, list[str]] | None = Field(default=None, description=(
+        "ROI names to crop per action name; null: every ROI of the action."))
+    train_augmentation: Literal[AUGMENTATIONS] = Field(  # type: ignore[valid-type]
+        default="vfr", description="Frame-selection augmentation while training: null | vfr | random.")
+    test_augmentation: Literal[AUGMENTATIONS] = Field(  # type: ignore[valid-type]
+        default="vfr", description="Frame-selection augmentation while scoring: null | vfr | random.")
+    augmentation_probability: float = Field(default=0.5, ge=0, le=1, description="Chance a clip is augmented.")
+    vfr_counts: dict[str, int] = Field(default_factory=dict, description=(
+        "Frames per action name when it is not the chosen action (vfr augmentation)."))
+    min_action_frames: int = Field(default=MIN_ACTION_FRAMES, ge=1, description=(
+        "Fewest frames an action needs to be sampled."))
+    jitter: int = Field(default=START_JITTER, ge=0, description="Random shift of a clip's start, frames.")
+    buffer_side: int = Field(default=256, ge=8, description="Side of the frame buffer kept while monitoring, px.")
+    # model
+    model: str = Field(default="small3d", description="small3d | r3d_18 | s3d | mvit_v1_b | mvit_v2_s.")
+    width: int = Field(default=16, ge=1, description="Channels of small3d's first layer.")
+    weights: str | None = Field(default=None, description="Pretrained weights file of a torchvision model.")
+    streams: list[str] = Field(default_factory=lambda: ["rgb"], description="Input streams of the one head.")
+    heads: list[list[str]] | None = Field(default=None, description="Streams per head (overrides streams).")
+    variant: str | None = Field(default=None, description="Head layout I3D-A .. I3D-D (overrides heads).")
+    dropout: float = Field(default=0.2, ge=0, lt=1, description="Dropout before each head.")
+    loss: Literal[LOSSES] = Field(  # type: ignore[valid-type]
+        default="multilabel", description="multilabel | multiclass.")
+    aggregation_priority: list[str] | None = Field(default=None, description=(
+        "Failure modes in the order a multi-label verdict names them; null: by class id."))
+    # training
+    epochs: int = Field(default=20, ge=0, description="Training epochs.")
+    batch_size: int = Field(default=8, ge=1, description="Clips per batch.")
+    lr: float = Field(default=1e-3, gt=0, description="Learning rate.")
+    weight_decay: float = Field(default=1e-4, ge=0, description="Weight decay.")
+    patience: int = Field(default=4, ge=0, description="Epochs without validation gain before stopping.")
+    val_fraction: float = Field(default=0.2, ge=0, lt=1, description="Share of trials held out for validation.")
+    seed: int = Field(default=0, description="Seed of sampling and initialisation.")
+    threads: int | None = Field(default=None, description="Torch threads; null: torch's default.")
+    progress: bool = Field(default=True, description="Print training progress.")
+    balance: bool = Field(default=True, description="Balance classes while training.")
+    # verdicts
+    decision_threshold: float = Field(default=0.5, ge=0, le=1, description=(
+        "Probability at which a failure mode is asserted."))
+    artifacts_dir: str | None = Field(default=None, description="Folder for contact sheets of the verdicts.")
+
+
 class VideoClassifierDetector(Detector):
     name = "video_classifier"
     version = "1"
     modalities = ("video",)
+    #: sensor streams feed the network when its heads name them (this instance needs them then)
+    optional_modalities = ("wrench", "gripper", "tactile")
     learns_from_failures = True
     per_action_thresholds = True
 
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        return {
-            # frame selection (thesis 6.2)
-            "sampling": "action_subset",  # uniform | action_subset | single_action
-            "n_frames": 16,
-            "size": 64,
-            "crop": True,
-            "rois": None,  # {action name: [roi names]}; default: all ROIs of the action
-            "train_augmentation": "vfr",  # None | vfr | random
-            "test_augmentation": "vfr",  # None | vfr | random
-            "augmentation_probability": 0.5,
-            "vfr_counts": {},  # {action name: frames when not the chosen action}
-            "min_action_frames": sampling.MIN_ACTION_FRAMES,
-            "jitter": sampling.START_JITTER,
-            "buffer_side": 256,
-            # model
-            "model": "small3d",  # small3d | r3d_18 | s3d | mvit_v1_b | mvit_v2_s
-            "width": 16,
-            "weights": None,
-            "streams": ["rgb"],
-            "heads": None,
-            "variant": None,  # I3D-A .. I3D-D
-            "dropout": 0.2,
-            "loss": "multilabel",  # multilabel | multiclass
-            "aggregation_priority": None,
-            # training
-            "epochs": 20,
-            "batch_size": 8,
-            "lr": 1e-3,
-            "weight_decay": 1e-4,
-            "patience": 4,
-            "val_fraction": 0.2,
-            "seed": 0,
-            "threads": None,
-            "progress": True,
-            "balance": True,
-            # verdicts
-            "decision_threshold": 0.5,
-            "artifacts_dir": None,
-        }
+    config_model: ClassVar[type[DetectorConfig]] = VideoClassifierConfig
+    config: VideoClassifierConfig
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:
         super().__init__(task, config, instance_name)
         c = self.config
-        if c["sampling"] not in sampling.MODES:
-            raise PluginError(f"video_classifier: sampling {c['sampling']!r} is not one of {sampling.MODES}")
-        for key in ("train_augmentation", "test_augmentation"):
-            if c[key] not in sampling.AUGMENTATIONS:
-                raise PluginError(f"video_classifier: {key} {c[key]!r} is not one of {sampling.AUGMENTATIONS}")
-        if c["loss"] not in LOSSES:
-            raise PluginError(f"video_classifier: loss {c['loss']!r} is not one of {LOSSES}")
         self.heads = head_layout(c)
         self.streams = streams_of(self.heads)
         self.sensor_names = [s for s in self.streams if s in SENSOR_STREAMS]
-        self.modalities = ("video", *self.sensor_names)  # what the monitor must feed this instance
         self.outcomes = OutcomeSpace.of_task(task, c["loss"], c["aggregation_priority"])
         self.rois = action_crop_rois(task, c["rois"])
         relevant = tuple(a.id for a in task.actions if a.relevant) or tuple(a.id for a in task.actions)
@@ -156,6 +166,10 @@ class VideoClassifierDetector(Detector):
         self.reset()
 
     # -- model ---------------------------------------------------------------------------
+
+    def needed_modalities(self) -> tuple[str, ...]:
+        """The video, and the sensor streams its heads read."""
+        return ("video", *self.sensor_names)
     def _build_model(self, with_weights: bool) -> ClipClassifier:
         c = self.config
         torch.manual_seed(int(c["seed"]))

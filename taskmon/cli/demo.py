@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
-from taskmon.detectors.discovery import build_detectors
+from taskmon.detectors.discovery import build_detectors, require_valid_configs
 from taskmon.errors import PluginError, TaskmonError
 from taskmon.monitor.models_dir import load_models, prepare_models_dir, write_models
 from taskmon.task.model import TaskModel
@@ -95,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
         raise PluginError(f"the simulator is not available: {exc}") from None
     started = time.perf_counter()
     task = load_task(args.task)
+    require_valid_configs(task)  # every config problem at its line, before any long work
     if not task.detectors:
         raise PluginError(f"task {task.task!r} configures no detectors; the demo has nothing to fit")
     out: Path = args.out

@@ -270,10 +270,12 @@ def _json_safe(value: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from taskmon.cli.monitor import trial_paths
+    from taskmon.detectors.discovery import require_valid_configs
     from taskmon.monitor.models_dir import load_models
     from taskmon.task import load_task
 
     task = load_task(args.task)
+    require_valid_configs(task)  # every config problem at its line, before any long work
     models = load_models(args.models, task, only=args.detectors)
     if not models.detectors:
         raise TaskmonError(f"{args.models}: no fitted detectors to evaluate")

@@ -22,7 +22,7 @@ from typing import Any
 
 from taskmon.detectors import discovery
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
-from taskmon.detectors.discovery import build_detectors
+from taskmon.detectors.discovery import build_detectors, require_valid_configs
 from taskmon.errors import PluginError, TaskmonError, TrialError
 from taskmon.monitor.models_dir import prepare_models_dir, write_models
 from taskmon.task import load_task
@@ -168,6 +168,7 @@ def with_installed_detectors(task: TaskModel, names: Sequence[str]) -> TaskModel
 
 def run(args: argparse.Namespace) -> int:
     task = load_task(args.task)
+    require_valid_configs(task)  # every config problem at its line, before any long work
     if not 0.0 <= args.target_fpr < 1.0:
         raise TaskmonError(f"--target-fpr must be in [0, 1), got {args.target_fpr}")
     only = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else None

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from taskmon.detectors.discovery import require_valid_configs
 from taskmon.errors import TaskmonError
 from taskmon.monitor.models_dir import Models, load_models
 from taskmon.monitor.monitor import DEFAULT_MAX_DETECTOR_MS, DEFAULT_STALE_AFTER_S
@@ -172,6 +173,7 @@ def print_table(done: Sequence[Monitored], out: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     task = load_task(args.task)
+    require_valid_configs(task)  # every config problem at its line, before any long work
     only = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else None
     models = load_models(args.models, task, only=only)
     if not models.detectors:

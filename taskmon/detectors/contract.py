@@ -24,8 +24,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from taskmon.errors import ModelFileError
+from taskmon.detectors.config import DetectorConfig
+from taskmon.errors import ConfigError, ModelFileError
 from taskmon.features.cache import FeatureCache
+from taskmon.features.config import validate_config
 from taskmon.observation import ActionState, Observation, observations_from_trial
 from taskmon.saved_models import (
     LearnedState,
@@ -170,8 +172,12 @@ class Detector(LearnedState, ABC):
     #: Entry-point name of the plugin (the ``type`` in the task YAML).
     name: ClassVar[str] = "detector"
     version: ClassVar[str] = "1"
-    #: Modalities the detector reads (task YAML vocabulary).
+    #: Modalities the detector needs (task YAML vocabulary): the monitor skips it on a frame that lacks one.
+    #: An instance that needs fewer for its task says so through :meth:`needed_modalities`; an
+    #: instance never overwrites this class attribute.
     modalities: ClassVar[tuple[str, ...]] = ()
+    #: Modalities it reads when they are present, and scores without when they are not.
+    optional_modalities: ClassVar[tuple[str, ...]] = ()
     #: Shared features it reads from the feature cache.
     features: ClassVar[tuple[str, ...]] = ()
     #: Trains on labelled failures too, not only nominal trials.
@@ -184,12 +190,16 @@ class Detector(LearnedState, ABC):
     #: spreads from a handful of executions flag ordinary variation): ``taskmon fit`` warns,
     #: ``taskmon demo`` leaves the detector out. 0: no such floor.
     recommended_nominal_trials: ClassVar[int] = 0
+    #: The settings of ``detectors[i].config`` in the task YAML: defaults, types, descriptions and checks
+    #: (``extra="forbid"``: a misspelt key is an error). ``self.config`` is the validated model.
+    config_model: ClassVar[type[DetectorConfig]] = DetectorConfig
 
-    def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
+    def __init__(self, task: TaskModel, config: Mapping[str, Any] | DetectorConfig | None = None,
                  instance_name: str | None = None) -> None:
         self.task = task
-        self.config: dict[str, Any] = {**self.default_config(), **dict(config or {})}
         self.instance_name = instance_name or self.name
+        self.config = validate_config(self.config_model, config, f"detector {self.name!r}",
+                                      f"detectors.{self.instance_name}.config")
         self.calibration: Calibration | None = None
         self.fitted = False
         #: Learned nominal duration per action id (:func:`taskmon.tracking.durations.expected_durations`),
@@ -201,8 +211,13 @@ class Detector(LearnedState, ABC):
     # -- configuration ------------------------------------------------------------
     @classmethod
     def default_config(cls) -> dict[str, Any]:
-        """Defaults merged under the task YAML's ``config`` for this detector."""
-        return {}
+        """The defaults of :attr:`config_model` as a plain dict (declare defaults there, not here)."""
+        return cls.config_model().model_dump()
+
+    def needed_modalities(self) -> tuple[str, ...]:
+        """Modalities this instance cannot score without (the class's ``modalities`` unless its task
+        needs fewer); the monitor skips the detector on a frame that lacks one of them."""
+        return tuple(self.modalities)
 
     # -- learning -------------------------------------------------------------------
     def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:
@@ -281,7 +296,7 @@ class Detector(LearnedState, ABC):
             "version": self.version,
             "instance_name": self.instance_name,
             "task": self.task.task,
-            "config": self.config,
+            "config": self.config.model_dump(mode="json"),
             "fitted": self.fitted,
             "calibration": self.calibration.to_json() if self.calibration else None,
             "state": self.extra_state(),
@@ -294,7 +309,13 @@ class Detector(LearnedState, ABC):
         folder = Path(folder)
         meta = read_detector_meta(folder)
         check_type_and_version(meta, folder / CONFIG_FILE, cls.name, cls.version, "detector")
-        detector = cls(task, meta.get("config") or {}, instance_name=meta.get("instance_name"))
+        try:
+            detector = cls(task, meta.get("config") or {}, instance_name=meta.get("instance_name"))
+        except ConfigError as exc:  # the saved config no longer validates: name the file and the setting
+            prefix = f"detectors.{meta.get('instance_name') or cls.name}."
+            problems = "; ".join(f"{(p.field or 'config').removeprefix(prefix)}: {p.message}"
+                                 for p in exc.problems) or str(exc)
+            raise ModelFileError(f"{folder / CONFIG_FILE}: {problems}") from None
         detector.fitted = bool(meta.get("fitted", True))
         if meta.get("calibration"):
             try:

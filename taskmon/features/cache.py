@@ -21,6 +21,7 @@ from importlib.metadata import entry_points
 from typing import Any, ClassVar
 
 from taskmon.errors import PluginError
+from taskmon.features.config import FeatureConfig, validate_config
 from taskmon.observation import Observation
 from taskmon.task.model import TaskModel
 
@@ -39,10 +40,13 @@ class Feature(ABC):
     name: ClassVar[str]
     requires: ClassVar[tuple[str, ...]] = ()
     stateful: ClassVar[bool] = False
+    #: The settings of the task YAML's ``features.<name>`` (``extra="forbid"``: a misspelt key is an error).
+    config_model: ClassVar[type[FeatureConfig]] = FeatureConfig
 
-    def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None) -> None:
+    def __init__(self, task: TaskModel, config: Mapping[str, Any] | FeatureConfig | None = None) -> None:
         self.task = task
-        self.config = dict(config or {})
+        name = getattr(self, "name", type(self).__name__)
+        self.config = validate_config(self.config_model, config, f"feature {name!r}", f"features.{name}")
 
     def reset(self) -> None:
         """Forget history: a new trial starts."""

@@ -101,7 +101,7 @@ class _DetectorRun:
     """Runtime bookkeeping of one detector in one trial."""
 
     detector: Detector
-    modalities: tuple[str, ...]
+    modalities: tuple[str, ...]  # the ones it needs (Detector.needed_modalities), not the optional ones
     scored: int = 0
     seconds: float = 0.0
     over_budget: int = 0
@@ -164,7 +164,8 @@ class Monitor:
         """Start a new trial: forget every per-trial state (detectors, features, tracker)."""
         if trial_name is not None:
             self.trial_name = trial_name
-        self._runs = {d.instance_name: _DetectorRun(d, tuple(getattr(d, "modalities", ()))) for d in self.detectors}
+        # a detector is skipped on a frame only when one of its *needed* modalities is missing
+        self._runs = {d.instance_name: _DetectorRun(d, tuple(d.needed_modalities())) for d in self.detectors}
         self._types = {d.instance_name: d.name for d in self.detectors}
         for run in self._runs.values():
             self._guarded(run, "reset", run.detector.reset)

@@ -172,8 +172,23 @@ def parse_positioned(text: str, file: str, model: type[ModelT], error_type: type
 
 def parse_task(text: str, file: str = "<string>") -> TaskModel:
     """Parse and validate task YAML text; raise :class:`TaskModelError` listing every problem."""
-    task, _ = parse_positioned(text, file, TaskModel, TaskModelError, "task", check_task)
+    task, locate = parse_positioned(text, file, TaskModel, TaskModelError, "task", check_task)
+    task._source_file = file
+    task._locator = locate
     return task
+
+
+def field_problem(task: TaskModel, path: Sequence[Any], message: str, at_key: bool = False) -> Problem:
+    """A problem of a loaded task's field, at the file, line and column the field was read from.
+
+    For checks that run after loading (a detector's ``config`` against its plugin's model): the
+    task layer keeps the positions, the layer that knows the plugins asks for them. ``at_key``
+    points at the key (an unknown key) instead of its value.
+    """
+    locate = getattr(task, "_locator", None)
+    at = locate(tuple(path), prefer_key=at_key) if locate is not None else None
+    return Problem(message=message, file=getattr(task, "_source_file", None), line=at[0] if at else None,
+                   column=at[1] if at else None, field=format_path(path))
 
 
 def load_task(path: str | Path) -> TaskModel:

@@ -263,6 +263,10 @@ class TaskModel(Strict):
         description="Configuration of shared per-frame features by name (e.g. flow: {method: dis}).",
     )
     _source_path: Path | None = PrivateAttr(default=None)
+    #: Where the task was read from and the position of each field there (set by the loader), for
+    #: errors found after loading (a plugin's config, checked in the detectors layer).
+    _source_file: str | None = PrivateAttr(default=None)
+    _locator: Any = PrivateAttr(default=None)
 
     # -- look-ups used everywhere -------------------------------------------------
     def action_by_id(self, action_id: int) -> Action | None:
