@@ -11,7 +11,9 @@ from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
+from pydantic import ConfigDict
 
+from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import Detector, FrameContext, ProgressCallback, Score
 from taskmon.detectors.discovery import InstalledDetector
 from taskmon.task.model import TaskModel
@@ -112,11 +114,16 @@ class WeightDetector(Detector):
         self.std = np.asarray(tensors["std"])
 
 
+class RaisingConfig(DetectorConfig):
+    fail_at: int = 5
+
+
 class RaisingDetector(Detector):
     """Raises from frame ``fail_at`` on."""
 
     name: ClassVar[str] = "toy_raising"
     modalities: ClassVar[tuple[str, ...]] = ()
+    config_model: ClassVar[type[DetectorConfig]] = RaisingConfig
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:
@@ -140,10 +147,19 @@ class FakeClock:
         return self.now
 
 
+class SlowConfig(DetectorConfig):
+    model_config = ConfigDict(arbitrary_types_allowed=True)
+
+    clock: FakeClock | None = None
+    ms: float = 100.0
+    slow: set[int] | None = None
+
+
 class SlowDetector(Detector):
     """Takes ``ms`` (on the fake clock) per frame on frames listed in ``slow`` (all when None)."""
 
     name: ClassVar[str] = "toy_slow"
+    config_model: ClassVar[type[DetectorConfig]] = SlowConfig
 
     def __init__(self, task: TaskModel, config: Mapping[str, Any] | None = None,
                  instance_name: str | None = None) -> None:
@@ -159,10 +175,17 @@ class SlowDetector(Detector):
         return Score(0.0)
 
 
+class ConstantConfig(DetectorConfig):
+    value: float = 0.0
+    mode: str | None = None
+    at_end: list[str] | None = None
+
+
 class ConstantDetector(Detector):
     """Always the same raw score (an end-of-action verdict optional)."""
 
     name: ClassVar[str] = "toy_constant"
+    config_model: ClassVar[type[DetectorConfig]] = ConstantConfig
 
     def score_frame(self, context: FrameContext) -> Score | None:
         return Score(float(self.config.get("value", 0.0)), failure_mode=self.config.get("mode"))

@@ -96,7 +96,8 @@ def issues_of(err: ValidationError, model: type[PluginConfig], owner: str) -> li
         loc = tuple(item["loc"])
         kind = item["type"]
         if kind == "extra_forbidden" and len(loc) == 1:
-            issue = ConfigIssue(loc, f"unknown setting of {owner} (known: {known})", at_key=True)
+            issue = ConfigIssue(loc, f"unknown setting of {owner} (known: {known or 'none, it has no settings'})",
+                                at_key=True)
         elif kind == "extra_forbidden":
             issue = ConfigIssue(loc, f"unknown key '{loc[-1]}' in a setting of {owner}", at_key=True)
         else:

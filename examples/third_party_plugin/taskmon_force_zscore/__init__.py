@@ -5,6 +5,11 @@ force-torque sensor's force) in each action, and scores each frame by its
 absolute z-score. Thresholds come from taskmon's default calibration (the
 (1 - target FPR) quantile of nominal scores, per action). Learned arrays are
 saved as safetensors through ``state_tensors``; nothing is pickled.
+
+Its one setting, ``min_std``, is declared in :class:`ForceZScoreConfig`: the
+task YAML's ``config:`` is validated against it (``taskmon validate`` points
+at a misspelt key), ``taskmon plugins --config force_zscore`` lists it, and
+``taskmon schema`` lets an editor complete it.
 """
 
 from __future__ import annotations
@@ -13,25 +18,32 @@ from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
+from pydantic import Field
 
+from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import Detector, FrameContext, ProgressCallback, Score
 from taskmon.trial.trial import WRENCH, Trial
+
+
+class ForceZScoreConfig(DetectorConfig):
+    """Settings of ``force_zscore`` (``config:`` of its entry in the task YAML)."""
+
+    min_std: float = Field(default=0.5, gt=0, description=(
+        "Floor of the learned spread of |f|, N: a nearly constant force must not make every wobble an alarm."))
 
 
 class ForceZScoreDetector(Detector):
     name: ClassVar[str] = "force_zscore"
     version: ClassVar[str] = "1"
-    modalities: ClassVar[tuple[str, ...]] = ("wrench",)
+    modalities: ClassVar[tuple[str, ...]] = ("wrench",)  # needed: without a wrench reading, no opinion
+    config_model: ClassVar[type[DetectorConfig]] = ForceZScoreConfig
+    config: ForceZScoreConfig
 
     def __init__(self, task, config: Mapping[str, Any] | None = None, instance_name: str | None = None) -> None:
         super().__init__(task, config, instance_name)
         n = max(a.id for a in task.actions) + 1
         self.mean = np.zeros(n)
         self.std = np.ones(n)
-
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        return {"min_std": 0.5}  # N: a nearly constant force must not make every wobble an alarm
 
     def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:
         values: dict[int, list[np.ndarray]] = {}
@@ -49,7 +61,7 @@ class ForceZScoreDetector(Detector):
                 data = data[np.isfinite(data)]
                 if len(data):
                     self.mean[action] = float(np.mean(data))
-                    self.std[action] = max(float(np.std(data)), float(self.config["min_std"]))
+                    self.std[action] = max(float(np.std(data)), self.config.min_std)
         self.fitted = True
 
     def score_frame(self, context: FrameContext) -> Score | None:
