@@ -67,3 +67,23 @@ def test_contract(tmp_path: Path) -> None:
     again = [s.value for _, s in replay(loaded, toy_trial(9, spike=True))]
     np.testing.assert_allclose(again, scores)
     assert loaded.calibrated(scores[70], 1).alarm
+
+
+def test_config(tmp_path: Path) -> None:
+    """The settings are declared once (ForceZScoreConfig): defaults, checks, and a clear error for a typo."""
+    import pytest
+
+    from taskmon.errors import ConfigError
+
+    cls = entry_point_class()
+    task = toy_task()
+    assert cls(task).config.min_std == 0.5
+    assert cls(task, {"min_std": 2.0}).config.min_std == 2.0
+    with pytest.raises(ConfigError, match="min_sdt: unknown setting of detector 'force_zscore' .known: min_std"):
+        cls(task, {"min_sdt": 2.0})
+    with pytest.raises(ConfigError, match="min_std: Input should be greater than 0"):
+        cls(task, {"min_std": 0})
+    detector = cls(task, {"min_std": 2.0})
+    detector.fit([toy_trial(s) for s in range(3)])
+    detector.save(tmp_path / "d")
+    assert cls.load(tmp_path / "d", task).config.min_std == 2.0
