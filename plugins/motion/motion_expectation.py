@@ -58,13 +58,14 @@ from taskmon.detectors.contract import (
     FrameContext,
     ProgressCallback,
     Score,
+    ScoreDetails,
     Threshold,
     replay,
 )
+from taskmon.detectors.frames import replay_trial
 from taskmon.features.cache import FeatureCache
-from taskmon.observation import observations_from_trial
 from taskmon.task.model import BoxROI, ObjectROI, TaskModel
-from taskmon.tracking.timeline import TimelineTracker
+from taskmon.tracking.durations import expected_durations
 from taskmon.trial.trial import Trial
 
 from .features import BodyFrame, FlowFrame, camera_flow
@@ -149,6 +150,16 @@ class MotionExpectationDetector(Detector):
             if mode != "skip":
                 out.append((roi.name, roi, mode))
         return out
+
+    def signature_names(self) -> frozenset[str]:
+        """The instance name and ``unexpected_motion:<region>`` / ``missing_motion:<region>`` of every region."""
+        names = {self.instance_name}
+        for action in self.task.actions:
+            for region, _, mode in self._regions(action.id):
+                names.add(f"unexpected_motion:{region}")
+                if mode in ("some", "both"):
+                    names.add(f"missing_motion:{region}")
+        return frozenset(names)
 
     @staticmethod
     def _excluded(roi: Any, context: FrameContext, size: tuple[int, int],
@@ -266,12 +277,7 @@ class MotionExpectationDetector(Detector):
     def _learn(self, training: Sequence[tuple[Trial, list[_Record]]]
                ) -> tuple[dict[int, float], dict[tuple[int, str], RegionStats]]:
         """Nominal action durations and per-bin region statistics from recorded frame statistics."""
-        lengths: dict[int, list[float]] = {}
-        for trial, _ in training:
-            for action_id, start, end in trial.action_segments():
-                lengths.setdefault(action_id, []).append(
-                    float(trial.frame_times[end] - trial.frame_times[start]) + 1.0 / max(trial.fps, 1e-6))
-        durations = {a: float(np.median(v)) for a, v in lengths.items()}
+        durations = expected_durations(self.task, [trial for trial, _ in training])
         bins = int(self.config["bins"])
         samples: dict[tuple[int, str], list[list[np.ndarray]]] = {}
         for _, records in training:
@@ -404,13 +410,13 @@ class MotionExpectationDetector(Detector):
             self._recent_missing.append((min(z, cap), sentence, label))
         value, evidence = float(np.mean(self._recent)), best[1]
         # the check that deviates most, named as failure-mode signatures can name it ("unexpected_motion:book")
-        details: dict[str, Any] = {"regions": per_region, "progress": progress, "frame_deviation": best[0],
-                                   "expectation": best[2]}
+        details = ScoreDetails(check=best[2], extras={"regions": per_region, "progress": progress,
+                                                     "frame_deviation": best[0]})
         if self._carried is not None and self._carried[0] > value:
             value = self._carried[0]
             evidence = f"still unresolved from the previous action: {self._carried[1]}"
-            details["carried_missing"] = self._carried[0]
-            details["expectation"] = self._carried[2]
+            details.extras["carried_missing"] = self._carried[0]
+            details.check = self._carried[2]
         return Score(value=value, evidence=evidence, details=details)
 
     # -- persistence -----------------------------------------------------------------------
@@ -482,15 +488,6 @@ def _nearest_filled(per_bin: list[list[np.ndarray]], b: int) -> int | None:
 
 
 def _contexts(detector: Detector, trial: Trial, cache: FeatureCache):  # type: ignore[no-untyped-def]
-    """Replay a trial as FrameContexts with a shared cache (fit-time counterpart of the monitor's loop)."""
-    from taskmon.detectors.contract import FrameContext
-
-    cache.reset()
-    tracker = TimelineTracker(detector.task)
-    detector.reset()
-    start = float(trial.frame_times[0]) if trial.n_frames else 0.0
-    for observation in observations_from_trial(trial, with_frames=True):
-        cache.begin_frame(observation)
-        action = tracker.update(observation)
-        yield FrameContext(observation, action, cache, detector.task, start)
-        cache.end_frame()
+    """Replay a trial as FrameContexts with a shared cache (the one frame loop, with the detector's reset)."""
+    return replay_trial(detector.task, trial, cache=cache, expected_durations=detector.expected_durations,
+                        with_frames=True, on_start=detector.reset)
