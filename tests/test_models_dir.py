@@ -11,7 +11,7 @@ from toy_monitoring import WeightDetector, installed, toy_task, toy_trial
 from taskmon.detectors import discovery
 from taskmon.detectors.frames import replay_trial
 from taskmon.errors import ModelFileError
-from taskmon.monitor.models_dir import load_models, prepare_models_dir, read_models_json, write_models
+from taskmon.pipeline.models import load_models, prepare_models_dir, read_models_json, write_models
 
 
 @pytest.fixture

@@ -46,6 +46,14 @@ class PredictedAction(ReportModel):
     model: str | None = None
 
 
+class ModeCandidate(ReportModel):
+    """A failure mode the identification weighed for a failed action, best first."""
+
+    name: str
+    score: float = Field(description="Specificity-weighted evidence for it (a detector's own hint adds 10).")
+    reason: str = Field(description="Why it was named, or why not (its signatures that fired, or a check that held).")
+
+
 class ActionReport(ReportModel):
     """The verdict on one executed action (one run of the action in the trial)."""
 
@@ -66,6 +74,8 @@ class ActionReport(ReportModel):
     detectors: list[DetectorEvidence] = Field(default_factory=list)
     predicted: PredictedAction | None = None
     key_frames: list[int] = Field(default_factory=list)
+    candidates: list[ModeCandidate] = Field(default_factory=list, description="For a failed action: every failure "
+                                            "mode possible in it, ranked on the evidence, the named one first.")
 
 
 class ScoreTimeline(ReportModel):
@@ -88,12 +98,27 @@ class Segment(ReportModel):
     confidence: float | None = None
 
 
+class DetectorStall(ReportModel):
+    """A detector call the monitor stopped waiting for: the frame was scored without it."""
+
+    detector: str
+    frame: int
+    time: float | None = None
+    waited_s: float = Field(description="How long the monitor waited before moving on.")
+    call: str = Field(default="score", description="Which call stalled: score, action_ended, trial_ended, reset.")
+
+
 class MonitorHealth(ReportModel):
     """How well the monitor itself ran."""
 
     frames: int
     stale_frames: int = 0
+    scored_frames: int = Field(default=0, description="Frames on which at least one detector had an opinion.")
+    rejected_observations: int = Field(default=0, description="Observations refused for a non-finite time.")
+    monitor_errors: int = Field(default=0, description="Errors met around the monitor (by a behaviour-tree "
+                                "guard or a live node) on ticks that were therefore not monitored.")
     degraded: dict[str, str] = Field(default_factory=dict, description="Detector -> why it was isolated.")
+    stalls: list[DetectorStall] = Field(default_factory=list)
     nan_readings: dict[str, int] = Field(default_factory=dict, description="Stream -> frames with NaN readings.")
     warnings: list[str] = Field(default_factory=list)
 
