@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from taskmon.detectors.discovery import require_valid_configs
-from taskmon.pipeline.evaluate import evaluate_task
+from taskmon.pipeline.evaluate import FUSED, evaluate_task
+from taskmon.pipeline.problems import EXIT_TRIALS_FAILED, summary_line
 from taskmon.task import load_task
 
 
@@ -32,6 +33,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="split of split.json to evaluate (default: test when the dataset has split.json)")
     p.add_argument("--detectors", nargs="*", default=None, help="only these fitted detectors")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--fail-fast", action="store_true",
+                   help="stop at the first trial that fails to load or monitor (default: report it, skip it, compute "
+                        f"the metrics on the others, and exit with code {EXIT_TRIALS_FAILED})")
     return p
 
 
@@ -65,12 +69,32 @@ def print_failure_modes(metrics: dict[str, dict[str, Any]]) -> None:
                                            for m, c in zip(modes, cols)))
 
 
+def print_identification(metrics: dict[str, dict[str, Any]]) -> None:
+    """Which failure mode the report named against the labelled one (detected failed trials)."""
+    found = metrics.get(FUSED, {}).get("identification", {}).get("symbolic")
+    if not found or not found.get("detected_failed_trials"):
+        return
+    print(f"failure mode named right in {found['named_right']}/{found['detected_failed_trials']} detected failed "
+          f"trials ({found['accuracy']:.0%})")
+    confusion = found["confusion"]
+    named = sorted({n for row in confusion.values() for n in row})
+    width = max([len("labelled \\ named"), *(len(m) for m in confusion)]) + 2
+    cols = [max(len(n), 4) for n in named]
+    print("labelled \\ named".ljust(width) + " ".join(n.rjust(c) for n, c in zip(named, cols)))
+    for mode, row in confusion.items():
+        print(mode.ljust(width) + " ".join(str(row.get(n, 0)).rjust(c) for n, c in zip(named, cols)))
+
+
 def run(args: argparse.Namespace) -> int:
     task = load_task(args.task)
     require_valid_configs(task)  # every config problem at its line, before any long work
     evaluation = evaluate_task(task, args.trials, args.models, args.out, split=args.split,
-                               detectors=args.detectors, progress=not args.quiet)
+                               detectors=args.detectors, progress=not args.quiet, fail_fast=args.fail_fast)
     print_table(evaluation.metrics)
     print_failure_modes(evaluation.metrics)
+    print_identification(evaluation.metrics)
     print(f"wrote {evaluation.metrics_path} ({evaluation.n_trials} trials, split {evaluation.split or 'all'})")
+    if evaluation.failed:
+        print(summary_line(evaluation.failed, evaluation.n_trials + len(evaluation.failed)))
+        return EXIT_TRIALS_FAILED
     return 0
