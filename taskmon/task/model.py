@@ -268,6 +268,14 @@ class TaskModel(Strict):
     _source_file: str | None = PrivateAttr(default=None)
     _locator: Any = PrivateAttr(default=None)
 
+    def __eq__(self, other: object) -> bool:
+        """Two tasks are equal when their fields are: where they were read from does not count."""
+        if not isinstance(other, TaskModel):
+            return NotImplemented
+        return self.__dict__ == other.__dict__
+
+    __hash__ = None  # type: ignore[assignment]  # mutable, like every pydantic model
+
     # -- look-ups used everywhere -------------------------------------------------
     def action_by_id(self, action_id: int) -> Action | None:
         for action in self.actions:
