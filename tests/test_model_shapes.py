@@ -3,7 +3,7 @@
 Found by ``benchmarks/bad_inputs.py``: wrong tensor shapes loaded and the
 detector failed at run time; a config value of the wrong type was a
 traceback. Each is now a one-line ModelFileError naming the file and the
-tensor or key.
+tensor or key (the config through the typed plugin configs).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from taskmon_plugins.hmm.detector import HMMDetector
 from taskmon_plugins.hmm.predicate_chain import PredicateChainDetector
 from taskmon_plugins.motion.motion_expectation import MotionExpectationDetector
 from taskmon_plugins.motion.synthetic import SceneEvents, synthetic_task, synthetic_trial
-from toy_monitoring import WeightDetector, toy_task, toy_trial
+from toy_monitoring import toy_task, toy_trial
 
 from taskmon.detectors.contract import CONFIG_FILE, FORMAT, Detector, FrameContext, Score
 from taskmon.errors import ModelFileError
@@ -99,10 +99,6 @@ class BrittleDetector(Detector):
         super().__init__(task, config, instance_name)
         self.table = np.zeros((2, 3))
 
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        return {"gain": 1.0, "enabled": True, "names": []}
-
     def score_frame(self, context: FrameContext) -> Score | None:
         return Score(float(self.table.sum()))
 
@@ -137,30 +133,7 @@ def test_a_bad_extra_state_is_a_model_file_error_naming_the_file(tmp_path: Path)
                                      f"fit the detector (ValueError: could not convert string to float")
 
 
-@pytest.mark.parametrize(("key", "value", "expected"), [
-    ("gain", "high", "config.gain: expected a number, got 'high'"),
-    ("gain", True, "config.gain: expected a number, got True"),
-    ("enabled", "yes", "config.enabled: expected true or false, got 'yes'"),
-])
-def test_wrong_config_types_are_refused_naming_file_and_key(tmp_path: Path, key: str, value: Any,
-                                                            expected: str) -> None:
-    task = toy_task()
-    BrittleDetector(task).save(tmp_path / "b")
-    edit_meta(tmp_path / "b", lambda meta: meta["config"].update({key: value}))
-    with pytest.raises(ModelFileError) as err:
-        BrittleDetector.load(tmp_path / "b", task)
-    assert str(err.value) == f"{tmp_path / 'b' / CONFIG_FILE}: {expected}; refit or fix the file"
-
-
-def test_a_config_that_is_not_an_object_is_refused(tmp_path: Path) -> None:
-    task = toy_task()
-    WeightDetector(task).save(tmp_path / "w")
-    edit_meta(tmp_path / "w", lambda meta: meta.update(config=[1, 2]))
-    with pytest.raises(ModelFileError, match=r"detector.json: config: expected an object of settings, got list"):
-        WeightDetector.load(tmp_path / "w", task)
-
-
-def test_a_config_the_constructor_cannot_use_is_refused_naming_the_file(tmp_path: Path) -> None:
+def test_a_saved_config_of_the_wrong_type_is_refused_naming_file_and_key(tmp_path: Path) -> None:
     task = toy_task()
     detector = ExpectationDetector(task)
     detector.fit([toy_trial("t0", seed=0)])
@@ -168,8 +141,7 @@ def test_a_config_the_constructor_cannot_use_is_refused_naming_the_file(tmp_path
     edit_meta(tmp_path / "e", lambda meta: meta["config"].update(joint_names=5))
     with pytest.raises(ModelFileError) as err:
         ExpectationDetector.load(tmp_path / "e", task)
-    assert str(err.value).startswith(f"{tmp_path / 'e' / CONFIG_FILE}: config.joint_names: the expectations "
-                                     f"detector cannot use 5 (TypeError: ")
+    assert str(err.value) == f"{tmp_path / 'e' / CONFIG_FILE}: config.joint_names: Input should be a valid list (got 5)"
 
 
 def test_motion_expectation_stats_of_the_wrong_shape_are_refused(tmp_path: Path) -> None:

@@ -73,7 +73,7 @@ def test_taskmon_plugins_lists_every_kind_with_the_broken_ones(monkeypatch, caps
     assert main(["plugins"]) == 0
     captured = capsys.readouterr()
     lines = captured.out.splitlines()
-    assert lines[0].split() == ["name", "version", "package", "kind", "modalities", "features", "status"]
+    assert lines[0].split() == ["name", "version", "package", "kind", "modalities", "optional", "features", "status"]
     start = lines[0].index("kind")  # the table's kind column
     broken = sorted(line[start:].split()[0] for line in lines if line.startswith("broken "))
     assert broken == ["action_predictor", "detector", "feature"]

@@ -14,6 +14,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from taskmon.detectors.discovery import require_valid_configs
 from taskmon.pipeline.evaluate import FUSED, evaluate_task
 from taskmon.pipeline.problems import EXIT_TRIALS_FAILED, summary_line
 from taskmon.task import load_task
@@ -86,6 +87,7 @@ def print_identification(metrics: dict[str, dict[str, Any]]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     task = load_task(args.task)
+    require_valid_configs(task)  # every config problem at its line, before any long work
     evaluation = evaluate_task(task, args.trials, args.models, args.out, split=args.split,
                                detectors=args.detectors, progress=not args.quiet, fail_fast=args.fail_fast)
     print_table(evaluation.metrics)

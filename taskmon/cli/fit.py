@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR
+from taskmon.detectors.discovery import require_valid_configs
 from taskmon.errors import TaskmonError
 from taskmon.pipeline.fit import detectors_for, fit_task
 from taskmon.pipeline.problems import EXIT_TRIALS_FAILED, summary_line
@@ -45,6 +46,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     task = load_task(args.task)
+    require_valid_configs(task)  # every config problem at its line, before any long work
     if not 0.0 <= args.target_fpr < 1.0:
         raise TaskmonError(f"--target-fpr must be in [0, 1), got {args.target_fpr}")
     only = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else None

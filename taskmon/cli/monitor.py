@@ -14,6 +14,7 @@ import logging
 from collections.abc import Sequence
 from pathlib import Path
 
+from taskmon.detectors.discovery import require_valid_configs
 from taskmon.errors import TaskmonError
 from taskmon.monitor.monitor import DEFAULT_MAX_DETECTOR_MS, DEFAULT_STALE_AFTER_S
 from taskmon.pipeline.batch import Monitored, monitor_trials, table_lines, trial_paths
@@ -55,6 +56,7 @@ def print_table(done: Sequence[Monitored], out: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     task = load_task(args.task)
+    require_valid_configs(task)  # every config problem at its line, before any long work
     only = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else None
     models = load_models(args.models, task, only=only)
     if not models.detectors:

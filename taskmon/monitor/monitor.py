@@ -111,7 +111,7 @@ class _DetectorRun:
     """Runtime bookkeeping of one detector in one trial."""
 
     detector: Detector
-    modalities: tuple[str, ...]
+    modalities: tuple[str, ...]  # the ones it needs (Detector.needed_modalities), not the optional ones
     runner: CallRunner
     scored: int = 0
     stalls: int = 0
@@ -192,7 +192,8 @@ class Monitor:
             self.trial_name = trial_name
         for run in self._runs.values():
             run.runner.close()
-        self._runs = {d.instance_name: _DetectorRun(d, tuple(getattr(d, "modalities", ())),
+        # a detector is skipped on a frame only when one of its *needed* modalities is missing
+        self._runs = {d.instance_name: _DetectorRun(d, tuple(d.needed_modalities()),
                                                     CallRunner(d.instance_name, self.stall_after_s))
                       for d in self.detectors}
         self._types = {d.instance_name: d.name for d in self.detectors}

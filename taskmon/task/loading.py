@@ -322,9 +322,24 @@ def parse_task(text: str, file: str = "<string>", max_aliases: int | None = None
 
     ``max_aliases`` / ``max_bytes``: see :func:`yaml_limits`.
     """
-    task, _ = parse_positioned(text, file, TaskModel, TaskModelError, "task", check_task,
-                               yaml_limits(max_aliases, max_bytes))
+    task, locate = parse_positioned(text, file, TaskModel, TaskModelError, "task", check_task,
+                                    yaml_limits(max_aliases, max_bytes))
+    task._source_file = file
+    task._locator = locate
     return task
+
+
+def field_problem(task: TaskModel, path: Sequence[Any], message: str, at_key: bool = False) -> Problem:
+    """A problem of a loaded task's field, at the file, line and column the field was read from.
+
+    For checks that run after loading (a detector's ``config`` against its plugin's model): the
+    task layer keeps the positions, the layer that knows the plugins asks for them. ``at_key``
+    points at the key (an unknown key) instead of its value.
+    """
+    locate = getattr(task, "_locator", None)
+    at = locate(tuple(path), prefer_key=at_key) if locate is not None else None
+    return Problem(message=message, file=getattr(task, "_source_file", None), line=at[0] if at else None,
+                   column=at[1] if at else None, field=format_path(path))
 
 
 def load_task(path: str | Path, max_aliases: int | None = None, max_bytes: int | None = None) -> TaskModel:
@@ -335,8 +350,10 @@ def load_task(path: str | Path, max_aliases: int | None = None, max_bytes: int |
     resolved = resolve_task_path(path)
     limits = yaml_limits(max_aliases, max_bytes)
     text = read_yaml_text(resolved, TaskModelError, limits, shown=str(path))
-    task, _ = parse_positioned(text, str(path), TaskModel, TaskModelError, "task", check_task, limits)
+    task, locate = parse_positioned(text, str(path), TaskModel, TaskModelError, "task", check_task, limits)
     task._source_path = resolved  # type: ignore[attr-defined]
+    task._source_file = str(path)
+    task._locator = locate
     return task
 
 
