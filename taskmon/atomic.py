@@ -54,23 +54,22 @@ def _write_error(path: Path, exc: OSError) -> TaskmonError:
     return TaskmonError(f"{path}: cannot write ({exc.strerror or exc})")
 
 
-@contextlib.contextmanager
-def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8") -> Iterator[IO[Any]]:
-    """Open a temporary file beside ``path``; on success it is flushed, synced and renamed to ``path``."""
-    path = Path(path)
-    binary = "b" in mode
+def _temporary_beside(path: Path) -> tuple[int, Path]:
+    """An open temporary file in ``path``'s folder, with ``path``'s suffix and the umask's mode."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, suffix=path.suffix, dir=path.parent)
         _as_if_created(fd)
     except OSError as exc:
         raise _write_error(path, exc) from None
-    tmp_path = Path(tmp)
+    return fd, Path(tmp)
+
+
+@contextlib.contextmanager
+def _renamed_into_place(tmp_path: Path, path: Path) -> Iterator[None]:
+    """When the block succeeds, rename ``tmp_path`` to ``path``; on any failure remove it (one-line OSError)."""
     try:
-        with os.fdopen(fd, mode, **({} if binary else {"encoding": encoding})) as handle:
-            yield handle
-            handle.flush()
-            os.fsync(handle.fileno())
+        yield
         os.replace(tmp_path, path)
     except OSError as exc:
         tmp_path.unlink(missing_ok=True)
@@ -78,6 +77,18 @@ def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8") -> Iterator[IO[Any]]:
+    """Open a temporary file beside ``path``; on success it is flushed, synced and renamed to ``path``."""
+    path = Path(path)
+    fd, tmp_path = _temporary_beside(path)
+    with _renamed_into_place(tmp_path, path):
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": encoding})) as handle:
+            yield handle
+            handle.flush()
+            os.fsync(handle.fileno())
 
 
 def write_text(path: str | Path, text: str, encoding: str = "utf-8") -> Path:
@@ -102,23 +113,10 @@ def write_with(path: str | Path, writer: Callable[[Path], Any]) -> Path:
     safetensors) behave as with the final name.
     """
     path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, suffix=path.suffix, dir=path.parent)
-        _as_if_created(fd)
-        os.close(fd)
-    except OSError as exc:
-        raise _write_error(path, exc) from None
-    tmp_path = Path(tmp)
-    try:
+    fd, tmp_path = _temporary_beside(path)
+    os.close(fd)
+    with _renamed_into_place(tmp_path, path):
         writer(tmp_path)
-        os.replace(tmp_path, path)
-    except OSError as exc:
-        tmp_path.unlink(missing_ok=True)
-        raise _write_error(path, exc) from None
-    except BaseException:
-        tmp_path.unlink(missing_ok=True)
-        raise
     return path
 
 

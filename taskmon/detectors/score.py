@@ -142,8 +142,7 @@ class Score:
     details: ScoreDetails = field(default_factory=ScoreDetails)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.details, ScoreDetails):
-            self.details = ScoreDetails.from_mapping(self.details)
+        self.details = ScoreDetails.from_mapping(self.details)  # a plugin's plain dict becomes typed
 
 
 @dataclass
@@ -212,5 +211,4 @@ class DetectorScore:
     details: ScoreDetails = field(default_factory=ScoreDetails)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.details, ScoreDetails):
-            self.details = ScoreDetails.from_mapping(self.details)
+        self.details = ScoreDetails.from_mapping(self.details)  # a plugin's plain dict becomes typed
