@@ -74,6 +74,7 @@ from typing import Any, get_args
 import numpy as np
 
 from taskmon.detectors.contract import Calibration, Detector, FrameContext, Score, Threshold, replay
+from taskmon.detectors.frames import FrameLoop
 from taskmon.errors import TaskmonError
 from taskmon.features.cache import Feature, FeatureCache, feature_classes
 from taskmon.observation import observations_from_trial
@@ -81,6 +82,7 @@ from taskmon.simulator.dataset import SCENARIOS, simulate_trial, simulated_failu
 from taskmon.task.loading import load_task
 from taskmon.task.model import Modality, TaskModel
 from taskmon.tracking.predictor import ActionPredictor, trials_with_timeline
+from taskmon.tracking.timeline import TimelineTracker
 from taskmon.trial.trial import GRIPPER, JOINT_POSITIONS, JOINT_VELOCITIES, TACTILE, WRENCH, Trial
 
 #: The checks :func:`check_detector` runs, in order.
@@ -420,15 +422,15 @@ def check_feature(feature_class: type[Feature], task: TaskModel | str | None = N
 
 def _feature_values(cache: FeatureCache, name: str, trial: Trial, dropped: str | None) -> list[Any]:
     """The feature's value on every frame of a trial, from a reset cache (``dropped``: a modality left None)."""
-    cache.reset()
+    loop = FrameLoop(cache.task, cache, TimelineTracker(cache.task))  # the one frame loop, fed altered observations
+    loop.reset()
     values = []
     fields = _OBSERVATION_FIELDS.get(dropped or "", ())
     for observation in observations_from_trial(trial, with_frames=True):
         if fields and (observation.index // 3) % 2 == 1:
             observation = dataclasses.replace(observation, **dict.fromkeys(fields))
-        cache.begin_frame(observation)
-        values.append(cache.get(name))
-        cache.end_frame()
+        values.append(loop.step(observation).features.get(name))
+        loop.end_frame()
     return values
 
 
