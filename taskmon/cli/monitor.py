@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-from collections.abc import Sequence
 from pathlib import Path
 
 from taskmon.detectors.discovery import require_valid_configs
 from taskmon.errors import TaskmonError
 from taskmon.monitor.monitor import DEFAULT_MAX_DETECTOR_MS, DEFAULT_STALE_AFTER_S
-from taskmon.pipeline.batch import Monitored, monitor_trials, table_lines, trial_paths
+from taskmon.pipeline.batch import monitor_trials, table_lines, trial_paths
 from taskmon.pipeline.models import load_models
 from taskmon.pipeline.problems import EXIT_TRIALS_FAILED, summary_line
 from taskmon.task import load_task
@@ -47,11 +46,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="stop at the first trial that fails to load or monitor (default: report it, skip it, go on, "
                         f"and exit with code {EXIT_TRIALS_FAILED})")
     return p
-
-
-def print_table(done: Sequence[Monitored], out: Path) -> None:
-    """Verdict, failed action, onset and ground truth per monitored trial, then where the reports are."""
-    print("\n".join(table_lines(done, out)))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -76,11 +76,8 @@ class ScoreDetails:
 
     # -- the old dict's reading and writing ----------------------------------------------------
     def __getitem__(self, key: str) -> Any:
-        name = "check" if key == "expectation" else key
-        if name in _FIELD_OF_KEY and name != "expectations":
-            return getattr(self, _FIELD_OF_KEY[name])
-        if key == "expectations":
-            return self.violations
+        if key in _FIELD_OF_KEY:
+            return getattr(self, _FIELD_OF_KEY[key])
         return self.extras[key]
 
     def get(self, key: str, default: Any = None) -> Any:
