@@ -76,6 +76,12 @@ class ActionReport(ReportModel):
     key_frames: list[int] = Field(default_factory=list)
     candidates: list[ModeCandidate] = Field(default_factory=list, description="For a failed action: every failure "
                                             "mode possible in it, ranked on the evidence, the named one first.")
+    identified_by: str | None = Field(default=None, description="Which identifier named the failure mode: "
+                                      "'symbolic' (ranking over the task model), 'learned' (fitted on labelled "
+                                      "failures) or 'detector' (a detector's own verdict).")
+    consequence_of: str | None = Field(default=None, description="For an action after a lasting failure: the "
+                                       "failure it is a consequence of, as 'mode in action' (e.g. 'book_dropped "
+                                       "in approach'); its own alarms are folded into that failure.")
 
 
 class ScoreTimeline(ReportModel):
@@ -159,6 +165,8 @@ class Report(ReportModel):
     failed_action: str | None = None
     onset: float | None = None
     confidence: float = Field(ge=0, le=1)
+    confidence_calibrated: bool = Field(default=False, description="The confidence is a probability calibrated "
+                                        "on held-out trials (see docs/monitor.md), not a raw score.")
     summary: str = ""
     actions: list[ActionReport]
     trial_evidence: list[DetectorEvidence] = Field(default_factory=list,
