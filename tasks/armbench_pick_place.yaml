@@ -117,30 +117,35 @@ failure_modes:
     description: The item's packaging opened while it was carried (its lid swung open).
     recovery: Put the item aside for inspection and repackaging.
     signatures: [video_classifier]
+    persists: true
   - name: deconstruction
     class_id: 2
     actions: [move_destination, wait, place]
     description: The item came apart into two pieces; one piece fell.
     recovery: Collect both pieces and send the item for inspection.
     signatures: [video_classifier, carrying_force, waiting_force]
+    persists: true
   - name: multi_pick
     class_id: 3
     actions: [pick, move_destination]
     description: More than one item was picked at once (ARMBench image data; not simulated).
     recovery: Return the extra item to the source container.
     signatures: [video_classifier]
+    persists: true
   - name: slip
     class_id: 4
     actions: [move_destination, wait]
     description: The item slipped out of the gripper while it was carried and fell.
     recovery: Pick the item up from where it fell, with a firmer or better centred grasp.
     signatures: [carrying_force, carrying_gripper, waiting_force, waiting_gripper]
+    persists: true
   - name: empty_grasp
     class_id: 5
     actions: [pick]
     description: The gripper closed beside the item; the robot lifted nothing.
     recovery: Locate the item again and retry the grasp.
     signatures: [item_grasped, carrying_force, carrying_gripper]
+    persists: true
 detectors:
   - type: expectations
 fusion: {strategy: max}

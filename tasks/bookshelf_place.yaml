@@ -112,18 +112,21 @@ failure_modes:
     description: The book was left too close to the edge of the board, tipped over and fell off the shelf.
     recovery: Pick the book up and place it again, pushed deeper into the gap.
     signatures: [flow_prediction, motion_expectation, unexpected_motion:book]
+    persists: true
   - name: books_disturbed
     class_id: 2
     actions: [place]
     description: The gap was too narrow; pushing the book in knocked the neighbouring books over.
     recovery: Straighten the neighbouring books; widen the gap or choose another one before placing.
     signatures: [lateral_contact, flow_prediction, motion_expectation, unexpected_motion:neighbours]
+    persists: true
   - name: book_dropped
     class_id: 3
     actions: [approach]
     description: The book slipped out of the gripper while the arm was moving towards the shelf.
     recovery: Stop, find the book on the floor and grasp it again with a firmer grip.
     signatures: [holding_book_force, holding_book_gripper, placing_gripper, unexpected_motion:book]
+    persists: true
   - name: external_push
     class_id: 4
     actions: [approach, place]

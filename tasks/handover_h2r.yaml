@@ -113,6 +113,7 @@ failure_modes:
     description: The object fell before the robot could grasp it; the gripper closed on nothing.
     recovery: Pick the object up from the floor, or ask the person to pick it up and hand it over again.
     signatures: [object_grasped, object_received, holding_received, flow_prediction, video_classifier, unexpected_motion:handover]
+    persists: true
   - name: no_approach
     class_id: 1
     actions: [interact, retract]
@@ -120,6 +121,7 @@ failure_modes:
       gripper on nothing.
     recovery: Call the person or move towards them, then open the gripper and wait again.
     signatures: [duration_too_long, object_grasped, object_received, holding_received, motion_expectation, missing_motion:handover, missing_motion:image]
+    persists: true
   - name: no_release
     class_id: 2
     actions: [retract]

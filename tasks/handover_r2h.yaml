@@ -108,18 +108,21 @@ failure_modes:
     description: The person never came to take the object; the robot waited, timed out and kept it.
     recovery: Call the person or move towards them, then offer the object again.
     signatures: [handover_released, object_given, gripper_empty_open, duration_too_long, motion_expectation, missing_motion:handover, missing_motion:image]
+    persists: true
   - name: no_grasp
     class_id: 2
     actions: [interact, retract]
     description: The person came close but did not take the object; the robot timed out and kept it.
     recovery: Tell the person the object is ready and offer it again, closer to their hand.
     signatures: [handover_released, object_given, gripper_empty_open, duration_too_long, video_classifier]
+    persists: true
   - name: drop
     class_id: 3
     actions: [interact, retract]
     description: The object fell from the person's hand right after the robot released it.
     recovery: Pick the object up from the floor and hand it over again; release only after a firm pull.
     signatures: [flow_prediction, video_classifier, motion_expectation, unexpected_motion:handover]
+    persists: true
 human_actions:
   - {id: 0, name: idle}
   - {id: 1, name: approach}

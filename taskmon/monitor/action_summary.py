@@ -20,14 +20,19 @@ from taskmon.monitor.fusion import (
     CheckEvidence,
     Fired,
     Held,
+    Lasting,
     Persistence,
     action_verdict,
+    consequence_verdict,
     expectation_names,
 )
 from taskmon.observation import ActionState
 from taskmon.report.model import ActionReport, DetectorEvidence, ModeCandidate, PredictedAction
 from taskmon.task.model import TaskModel
 
+#: ActionVerdict.identified_by -> the report's word for which identifier named the mode
+_IDENTIFIERS = {"hint": "detector", "signature": "symbolic", "only mode": "symbolic", "learned": "learned",
+                "consequence": "consequence"}
 MAX_EVIDENCE = 5  # sentences kept per detector and action
 MAX_EXPECTATIONS = 20
 
@@ -125,8 +130,11 @@ class ActionTally:
 
     def __init__(self, task: TaskModel, state: ActionState, time: float, index: int,
                  detector_types: dict[str, str], min_duration_s: float,
-                 held: Mapping[str, Held] | None = None, reportable: frozenset[str] = frozenset()) -> None:
+                 held: Mapping[str, Held] | None = None, reportable: frozenset[str] = frozenset(),
+                 consequence: Lasting | None = None) -> None:
         self.task = task
+        #: a lasting failure of an earlier action: this action runs in its consequence
+        self.consequence = consequence
         #: expectations checked and held in earlier actions of the trial (negative evidence for the ranking)
         self.held = held if held is not None else {}
         #: check names the running detectors can report (an expectation nobody checks cannot have held)
@@ -207,6 +215,9 @@ class ActionTally:
         """The verdict so far (cached until new evidence arrives)."""
         if self._verdict is None or (self.failed and not self._verdict.failed):
             fired = [t.as_fired() for t in self.detectors.values() if t.fired]
+            if self.consequence is not None and self.failed:
+                self._verdict = consequence_verdict(self.consequence, self.state.name, self.onset[0], fired)
+                return self._verdict
             self._verdict = action_verdict(self.task, self.state.name, self.start, self.end, failed=self.failed,
                                            onset=self.onset[0], peak_fused=self.fused_peak, fired=fired,
                                            held={**self._held_so_far(), **self.held})
@@ -259,4 +270,13 @@ class ActionTally:
             detectors=[t.evidence_report() for t in self.detectors.values()], predicted=predicted,
             key_frames=key_frames,
             candidates=[ModeCandidate(name=c.mode.name, score=c.score, reason=c.reason) for c in verdict.candidates]
-            if verdict.failed else [])
+            if verdict.failed else [], **self._identification(verdict))
+
+    def _identification(self, verdict: ActionVerdict) -> dict[str, str]:
+        """Which identifier named a failed action's mode, and the lasting failure it is a consequence of."""
+        found: dict[str, str] = {}
+        if verdict.failed and verdict.identified_by in _IDENTIFIERS:
+            found["identified_by"] = _IDENTIFIERS[verdict.identified_by]
+        if verdict.failed and self.consequence is not None:
+            found["consequence_of"] = self.consequence.label
+        return found

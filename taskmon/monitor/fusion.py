@@ -175,12 +175,45 @@ class ActionVerdict:
     contributing: tuple[str, ...]
     explanation: str
     recovery: str | None = None
-    identified_by: str = ""  # "hint", "signature", "only mode", "" (nominal or unknown)
+    identified_by: str = ""  # "hint", "signature", "only mode", "consequence", "" (nominal or unknown)
     candidates: tuple[Candidate, ...] = ()  # every mode possible in the action, best first
 
     @property
     def failed(self) -> bool:
         return self.verdict not in (NOMINAL, UNMONITORED)
+
+
+@dataclass(frozen=True)
+class Lasting:
+    """A confirmed failure whose effect lasts (``FailureMode.persists``): the world stays wrong after it."""
+
+    mode: FailureMode
+    action: str  # the action it happened in
+    onset: float | None
+
+    @property
+    def label(self) -> str:
+        """How later actions name it: 'book_dropped in approach'."""
+        return f"{self.mode.name} in {self.action}"
+
+
+def consequence_verdict(lasting: Lasting, action_name: str | None, onset: float | None,
+                        fired: Sequence[Fired]) -> ActionVerdict:
+    """The verdict on an action that ran after a lasting failure: its consequence, its own alarms folded in."""
+    label = action_name or "an unknown action"
+    when = f" at {_seconds(lasting.onset)}" if lasting.onset is not None else ""
+    contributing = tuple(dict.fromkeys(f.detector for f in sorted(fired, key=lambda f: f.first_alarm)))
+    seen = ""
+    evidence = [e for item in sorted(fired, key=lambda f: f.first_alarm) for e in item.evidence[:1]]
+    if evidence:
+        seen = " What this action saw, folded into it: " + " ".join(
+            s if s.endswith(".") else s + "." for s in dict.fromkeys(evidence[:2]))
+    text = (f"Consequence of {lasting.mode.name} during '{lasting.action}'{when}: "
+            f"{lasting.mode.description.rstrip('.')}; the effect lasts, so '{label}' ran in a failed state.{seen}")
+    if lasting.mode.recovery:
+        text += f" Recovery: {lasting.mode.recovery}"
+    return ActionVerdict(lasting.mode.name, 1.0, onset, contributing, text.strip(), recovery=lasting.mode.recovery,
+                         identified_by="consequence")
 
 
 def modes_in_action(task: TaskModel, action_name: str | None) -> list[FailureMode]:

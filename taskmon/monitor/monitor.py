@@ -37,6 +37,7 @@ from taskmon.monitor.action_summary import ActionTally
 from taskmon.monitor.fusion import (
     Fired,
     FusionConfig,
+    Lasting,
     choose_failure_mode,
     expectation_names,
     failure_confidence,
@@ -225,6 +226,8 @@ class Monitor:
         self._object_boxes_seen = False
         self._last_action: ActionState | None = None
         self._held: dict[str, Held] = {}  # expectations checked and held in finished actions
+        self._lasting: Lasting | None = None  # a confirmed failure whose effect lasts (FailureMode.persists)
+        self._lasting_key: tuple[Any, ...] | None = None  # the action it was confirmed in
         self._reportable: dict[str, frozenset[str]] = {}  # per detector: the check names it can report
         for name, run in self._runs.items():
             try:
@@ -277,10 +280,12 @@ class Monitor:
             self._end_action()
             self._current_key = key
             if action.known:
+                if self._lasting is not None and action.name in self._lasting.mode.repaired_by:
+                    self._lasting = self._lasting_key = None  # a recovery action repairs the lasting failure
                 active = frozenset(n for name, names in self._reportable.items() if name not in self.degraded
                                    for n in names)
                 self._current = ActionTally(self.task, action, t, index, self._types, self.fusion.min_duration_s,
-                                            held=self._held, reportable=active)
+                                            held=self._held, reportable=active, consequence=self._lasting)
                 for name in self.degraded:
                     self._current.mark_degraded(name)
         if not action.known:
@@ -307,8 +312,10 @@ class Monitor:
         self._last_context = context
 
         fused = fuse({n: s.normalised for n, s in scores.items()}, self.fusion)
-        alarm = math.isfinite(fused) and fused >= 1.0
         self._scored_frames += int(math.isfinite(fused))
+        if self._lasting is not None:  # the world stays wrong: the trial stays failed, whatever the detectors say
+            fused = max(fused, 1.0) if math.isfinite(fused) else 1.0
+        alarm = math.isfinite(fused) and fused >= 1.0
         if backwards:
             stale_inputs.add("clock")
         stale = bool(stale_inputs)
@@ -317,6 +324,8 @@ class Monitor:
         if tally is not None:
             tally.add_frame(action, t, index, fused, scores, stale)
         failed = tally is not None and tally.failed
+        if failed and self._lasting is None:
+            self._hold_if_lasting(tally, tally.verdict().verdict, self._current_key_of(tally))
         if stale:
             level = Level.STALE
         elif alarm and failed:
@@ -454,6 +463,20 @@ class Monitor:
             if expectation.name in active and expectation.name not in violated:
                 self._held.setdefault(expectation.name, Held(action=report.name, end=report.end))
 
+    @staticmethod
+    def _current_key_of(tally: ActionTally) -> tuple[Any, ...]:
+        state = tally.state
+        return (state.id, state.index_in_trial, state.start_time)
+
+    def _hold_if_lasting(self, tally: ActionTally, verdict: str, key: tuple[Any, ...] | None) -> None:
+        """A confirmed failure of a mode that ``persists``: hold the trial failed from here on."""
+        if tally.consequence is not None:
+            return  # already the consequence of an earlier lasting failure
+        mode = self.task.failure_mode_by_name(verdict)
+        if mode is not None and mode.persists:
+            self._lasting = Lasting(mode, tally.name, tally.onset[0])
+            self._lasting_key = key
+
     def _absent_objects(self) -> list[str]:
         """One line per object a region of interest names that no observation of this trial had a box for."""
         named: dict[str, list[str]] = {}
@@ -562,6 +585,10 @@ class Monitor:
             tally.add_end_scores(fuse({n: s.normalised for n, s in end_scores.items()}, self.fusion), end_scores)
         report = tally.report()
         self._note_held(tally, report)
+        if self._lasting_key is not None and self._lasting_key == self._current_key_of(tally):
+            self._lasting = self._lasting_key = None  # decided again on all of the action's evidence below
+        if self._lasting is None and report.verdict not in (NOMINAL, UNMONITORED, UNKNOWN_FAILURE):
+            self._hold_if_lasting(tally, report.verdict, self._current_key_of(tally))
         earlier = next((a for a in self._actions if a.verdict != NOMINAL and a.verdict != UNKNOWN_FAILURE), None)
         if report.verdict == UNKNOWN_FAILURE and earlier is not None:
             report.explanation += (f" This may be a consequence of the earlier {earlier.verdict} during "
@@ -609,6 +636,9 @@ class Monitor:
             summary = (f"Failed: {first.verdict} during '{first.name}'"
                        + (f" at {first.onset:.2f} s" if first.onset is not None else "") + ". "
                        + first.explanation)
+            later = list(dict.fromkeys(a.name for a in failed if a.consequence_of and a is not first))
+            if later:
+                summary += f" Its effect lasted: {', '.join(repr(n) for n in later)} ran in its consequence."
         elif any(s.alarm for s in self._trial_scores.values()):
             alarms = [s for s in self._trial_scores.values() if s.alarm]
             fired = [Fired(s.detector, 0.0, s.normalised, s.failure_mode, expectation_names(s.details),

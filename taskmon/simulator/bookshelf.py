@@ -35,6 +35,8 @@ from taskmon.simulator.shapes import axis_angle, translation
 from taskmon.simulator.world import Shelf, fill_board, random_book
 
 FAILURES = ("book_falls", "books_disturbed", "book_dropped", "external_push", "camera_occluded")
+#: failures whose effect lasts to the end of the trial (labelled so; the task YAML says `persists: true`)
+LASTING = ("book_falls", "books_disturbed", "book_dropped")
 ACTIONS = ("approach", "place", "release", "retract")
 FINGERS = (FINGER_JOINT, "gripper_right_finger_joint")
 GRASP = translation(0.05, 0.0, 0.0)  # book centre in the end-effector frame
@@ -261,6 +263,7 @@ def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np
 
     return Episode(trajectory=traj, duration=duration, actions=actions, planes=planes, static=static,
                    tracks=tracks, load=load, outcome=failure or "nominal", anomalies=anomalies,
+                   lasting=failure in LASTING,
                    background=(196, 190, 178), overlay=overlay, events=events)
 
 

@@ -87,6 +87,8 @@ class Episode:
     outcome: str = "nominal"
     anomalies: list[tuple[float, float]] = field(default_factory=list)  # seconds, inclusive
     anomaly_frames: list[tuple[int, int]] | None = None  # set by a scenario when it labels by frames
+    #: the failure's effect lasts (a dropped object stays on the floor): its anomalous frames run to the trial's end
+    lasting: bool = False
     human_actions: list[tuple[str, float, float]] | None = None
     background: tuple[int, int, int] = (90, 90, 95)
     overlay: object | None = None  # Callable[[int, float, np.ndarray], bool]: draws on the image, True if drawn
@@ -266,6 +268,8 @@ def render_episode(episode: Episode, task: TaskModel, robot: RobotModel, K: np.n
         anomalies = list(episode.anomaly_frames)
     else:
         anomalies = [r for r in (interval_frames(frame_times, t0, t1) for t0, t1 in episode.anomalies) if r]
+    if episode.lasting and anomalies:  # the world stays wrong from the first anomalous frame to the end
+        anomalies = [(min(a for a, _ in anomalies), len(frame_times) - 1)]
     outcome_id = 0 if episode.outcome == "nominal" else task.failure_mode_by_name(episode.outcome).class_id  # type: ignore[union-attr]
     labels = Labels(outcome=outcome_id, outcome_name=episode.outcome, anomalies=anomalies,
                     extra={"simulated": True, "task": task.task, **episode.events})

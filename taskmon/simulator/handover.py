@@ -38,6 +38,8 @@ from taskmon.simulator.shapes import FAR, FURNITURE, axis_angle, box, cylinder, 
 from taskmon.simulator.world import Person, room, table
 
 R2H_FAILURES = ("no_approach", "no_grasp", "drop")
+#: failures whose effect lasts to the end of the trial (labelled so; the task YAML says `persists: true`)
+LASTING = ("no_approach", "no_grasp", "drop")
 H2R_FAILURES = ("no_approach", "no_release", "drop")
 FINGERS = (FINGER_JOINT, "gripper_right_finger_joint")
 HOLD = translation(0.035, 0.0, 0.0)  # object centre in the end-effector frame
@@ -366,7 +368,8 @@ def _plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, dire
 
     return Episode(trajectory=traj, duration=duration, actions=actions, planes=planes, static=static,
                    tracks=[ObjectTrack(obj, object_poses)], load=load, outcome=failure or "nominal",
-                   anomalies=anomalies, human_actions=human, background=(200, 196, 186), extras=extras,
+                   anomalies=anomalies,
+                   lasting=failure in LASTING, human_actions=human, background=(200, 196, 186), extras=extras,
                    events=events)
 
 

@@ -46,6 +46,8 @@ from taskmon.simulator.shapes import (
 from taskmon.simulator.world import room, table
 
 FAILURES = ("slip", "open", "deconstruction", "empty_grasp")
+#: failures whose effect lasts to the end of the trial (labelled so; the task YAML says `persists: true`)
+LASTING = ("slip", "open", "deconstruction", "empty_grasp")
 FINGERS = (FINGER_JOINT, "gripper_right_finger_joint")
 TABLE_Z = 0.72
 TOTE = (0.30, 0.28, 0.14)  # size x, y, height
@@ -281,6 +283,7 @@ def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np
 
     return Episode(trajectory=traj, duration=duration, actions=actions, planes=planes, static=static,
                    tracks=tracks, load=load, outcome=failure or "nominal", anomalies=anomalies,
+                   lasting=failure in LASTING,
                    background=(170, 172, 176), events=events)
 
 

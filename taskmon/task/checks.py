@@ -71,6 +71,10 @@ def check_task(task: TaskModel) -> list[Finding]:
             if name not in names:
                 found.append((("failure_modes", i, "actions", j),
                               f"unknown action {name!r}; the task's actions are {sorted(names)}"))
+        for j, name in enumerate(mode.repaired_by):
+            if name not in names:
+                found.append((("failure_modes", i, "repaired_by", j),
+                              f"unknown action {name!r}; the task's actions are {sorted(names)}"))
 
     graph = task.action_graph
     for i, (src, dst) in enumerate(graph.edges):

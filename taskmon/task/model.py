@@ -210,6 +210,17 @@ class FailureMode(Strict):
         default_factory=list,
         description="Detector or expectation names whose alarm points to this failure mode.",
     )
+    persists: bool = Field(
+        default=False,
+        description="Its effect lasts (a dropped object, a fallen book): once confirmed, the trial stays failed "
+        "until an action in `repaired_by` runs, and later actions are reported as its consequences. False for "
+        "failures that pass (a push, an occlusion).",
+    )
+    repaired_by: list[str] = Field(
+        default_factory=list,
+        description="Names of recovery actions that repair a lasting failure; after one begins the monitor "
+        "stops holding the failure.",
+    )
 
 
 class DetectorSpec(Strict):
