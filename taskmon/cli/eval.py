@@ -70,19 +70,26 @@ def print_failure_modes(metrics: dict[str, dict[str, Any]]) -> None:
 
 
 def print_identification(metrics: dict[str, dict[str, Any]]) -> None:
-    """Which failure mode the report named against the labelled one (detected failed trials)."""
-    found = metrics.get(FUSED, {}).get("identification", {}).get("symbolic")
-    if not found or not found.get("detected_failed_trials"):
-        return
-    print(f"failure mode named right in {found['named_right']}/{found['detected_failed_trials']} detected failed "
-          f"trials ({found['accuracy']:.0%})")
-    confusion = found["confusion"]
-    named = sorted({n for row in confusion.values() for n in row})
-    width = max([len("labelled \\ named"), *(len(m) for m in confusion)]) + 2
-    cols = [max(len(n), 4) for n in named]
-    print("labelled \\ named".ljust(width) + " ".join(n.rjust(c) for n, c in zip(named, cols)))
-    for mode, row in confusion.items():
-        print(mode.ljust(width) + " ".join(str(row.get(n, 0)).rjust(c) for n, c in zip(named, cols)))
+    """Which failure mode the report named against the labelled one (detected failed trials), per identifier."""
+    fused = metrics.get(FUSED, {})
+    for which, found in fused.get("identification", {}).items():
+        if not found or not found.get("detected_failed_trials"):
+            continue
+        print(f"failure mode named right ({which} identifier) in {found['named_right']}/"
+              f"{found['detected_failed_trials']} detected failed trials ({found['accuracy']:.0%})")
+        confusion = found["confusion"]
+        named = sorted({n for row in confusion.values() for n in row})
+        width = max([len("labelled \\ named"), *(len(m) for m in confusion)]) + 2
+        cols = [max(len(n), 4) for n in named]
+        print("labelled \\ named".ljust(width) + " ".join(n.rjust(c) for n, c in zip(named, cols)))
+        for mode, row in confusion.items():
+            print(mode.ljust(width) + " ".join(str(row.get(n, 0)).rjust(c) for n, c in zip(named, cols)))
+    confidence = fused.get("confidence")
+    if confidence and confidence.get("trials"):
+        kind = "calibrated" if confidence.get("calibrated") else "raw (not calibrated)"
+        print(f"confidence ({kind}): mean {_fmt(confidence['mean_confidence'])}, "
+              f"{confidence['right']}/{confidence['trials']} verdicts right, expected calibration error "
+              f"{_fmt(confidence['expected_calibration_error'])}")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -26,6 +26,7 @@ from taskmon.monitor.fusion import (
     consequence_verdict,
     expectation_names,
 )
+from taskmon.monitor.learned import LearnedIdentifier
 from taskmon.observation import ActionState
 from taskmon.report.model import ActionReport, DetectorEvidence, ModeCandidate, PredictedAction
 from taskmon.task.model import TaskModel
@@ -131,10 +132,11 @@ class ActionTally:
     def __init__(self, task: TaskModel, state: ActionState, time: float, index: int,
                  detector_types: dict[str, str], min_duration_s: float,
                  held: Mapping[str, Held] | None = None, reportable: frozenset[str] = frozenset(),
-                 consequence: Lasting | None = None) -> None:
+                 consequence: Lasting | None = None, identifier: LearnedIdentifier | None = None) -> None:
         self.task = task
         #: a lasting failure of an earlier action: this action runs in its consequence
         self.consequence = consequence
+        self.identifier = identifier
         #: expectations checked and held in earlier actions of the trial (negative evidence for the ranking)
         self.held = held if held is not None else {}
         #: check names the running detectors can report (an expectation nobody checks cannot have held)
@@ -220,7 +222,7 @@ class ActionTally:
                 return self._verdict
             self._verdict = action_verdict(self.task, self.state.name, self.start, self.end, failed=self.failed,
                                            onset=self.onset[0], peak_fused=self.fused_peak, fired=fired,
-                                           held={**self._held_so_far(), **self.held})
+                                           held={**self._held_so_far(), **self.held}, identifier=self.identifier)
         return self._verdict
 
     def _held_so_far(self) -> dict[str, Held]:
@@ -279,4 +281,6 @@ class ActionTally:
             found["identified_by"] = _IDENTIFIERS[verdict.identified_by]
         if verdict.failed and self.consequence is not None:
             found["consequence_of"] = self.consequence.label
+        if verdict.failed and verdict.identified_by == "learned" and verdict.symbolic:
+            found["symbolic_verdict"] = verdict.symbolic
         return found

@@ -41,6 +41,7 @@ from taskmon.monitor.identification import (
     top_mode,
     why_not,
 )
+from taskmon.monitor.learned import LearnedIdentifier, evidence_features
 from taskmon.task.model import FailureMode, TaskModel
 
 
@@ -177,6 +178,9 @@ class ActionVerdict:
     recovery: str | None = None
     identified_by: str = ""  # "hint", "signature", "only mode", "consequence", "" (nominal or unknown)
     candidates: tuple[Candidate, ...] = ()  # every mode possible in the action, best first
+    #: the evidence as the learned identifier reads it (taskmon.monitor.learned.evidence_features)
+    features: Mapping[str, float] = field(default_factory=dict)
+    symbolic: str = ""  # what the task model's ranking alone named (differs when a learned identifier decided)
 
     @property
     def failed(self) -> bool:
@@ -268,8 +272,13 @@ def nominal_confidence(peak_fused: float) -> float:
 
 def action_verdict(task: TaskModel, action_name: str | None, start: float, end: float, *,
                    failed: bool, onset: float | None, peak_fused: float,
-                   fired: Sequence[Fired], held: Mapping[str, Held] | None = None) -> ActionVerdict:
-    """The verdict on one action from its fused alarm and the detectors that fired."""
+                   fired: Sequence[Fired], held: Mapping[str, Held] | None = None,
+                   identifier: LearnedIdentifier | None = None) -> ActionVerdict:
+    """The verdict on one action from its fused alarm and the detectors that fired.
+
+    With a learned ``identifier`` (fitted on labelled failures) the mode is its
+    pick among the modes possible here, where it has examples of them.
+    """
     label = action_name or "an unknown action"
     if not failed:
         peak = f"{peak_fused:.2f}" if math.isfinite(peak_fused) else "no score"
@@ -281,6 +290,18 @@ def action_verdict(task: TaskModel, action_name: str | None, start: float, end: 
                              f"of the alarm threshold{note}.")
     ranked = rank_modes(task, action_name, fired, held=held)
     mode, how = top_mode(ranked)
+    features = evidence_features(fired, held or {}, ranked, action_name)
+    learned = ""
+    symbolic = mode.name if mode is not None else UNKNOWN_FAILURE
+    order = ranked  # the runner-ups as the named mode sees them
+    if identifier is not None:
+        pick = identifier.choose(features, ranked)
+        if pick is not None:
+            if pick[0] is not mode:
+                learned = (f" Named by the identifier learned from labelled failures (p = {pick[1]:.2f}); "
+                           f"the task model's ranking put {symbolic} first.")
+            mode, how = pick[0], "learned"
+            order = [c for c in ranked if c.mode is mode] + [c for c in ranked if c.mode is not mode]
     contributing = tuple(dict.fromkeys(f.detector for f in sorted(fired, key=lambda f: f.first_alarm)))
     when = "" if onset is None else f" First sign at {_seconds(onset)} ({_seconds(max(onset - start, 0.0))} " \
                                    f"into the action)."
@@ -295,18 +316,20 @@ def action_verdict(task: TaskModel, action_name: str | None, start: float, end: 
         text = (f"Something went wrong during '{label}' that none of the task's failure modes "
                 f"describes{possible}.{when}{who} {words}").strip()
         return ActionVerdict(UNKNOWN_FAILURE, failure_confidence(peak_fused, len(contributing), ""), onset,
-                             contributing, text, candidates=tuple(ranked))
+                             contributing, text, candidates=tuple(ranked), features=features)
     description = mode.description.rstrip(".")
     text = f"{mode.name.replace('_', ' ').capitalize()} during '{label}': {description}.{when}{who}"
     if words:
         text += f" {words}"
-    runner_ups = why_not(ranked)
+    text += learned
+    runner_ups = why_not(order)
     if runner_ups:
         text += " " + " ".join(line[0].upper() + line[1:] + "." for line in runner_ups)
     if mode.recovery:
         text += f" Recovery: {mode.recovery}"
     return ActionVerdict(mode.name, failure_confidence(peak_fused, len(contributing), how), onset, contributing,
-                         text.strip(), recovery=mode.recovery, identified_by=how, candidates=tuple(ranked))
+                         text.strip(), recovery=mode.recovery, identified_by=how, candidates=tuple(ranked),
+                         features=features, symbolic=symbolic)
 
 
 def expectation_names(details: ScoreDetails | Mapping[str, Any]) -> tuple[str, ...]:

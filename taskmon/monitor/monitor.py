@@ -45,6 +45,7 @@ from taskmon.monitor.fusion import (
 )
 from taskmon.monitor.history import ScoreHistory
 from taskmon.monitor.identification import Held
+from taskmon.monitor.learned import Identification
 from taskmon.monitor.watchdog import Busy, CallRunner, Stalled
 from taskmon.observation import ActionState, ActionTracker, Observation
 from taskmon.report.model import (
@@ -160,12 +161,14 @@ class Monitor:
                  timer: Callable[[], float] = _time.perf_counter,
                  artifacts_dir: str | Path | None = None,
                  stall_after_ms: float | None = DEFAULT_STALL_AFTER_MS,
-                 max_stalls: int = DEFAULT_MAX_STALLS) -> None:
+                 max_stalls: int = DEFAULT_MAX_STALLS, identification: Identification | None = None) -> None:
         names = [d.instance_name for d in detectors]
         duplicates = sorted({n for n in names if names.count(n) > 1})
         if duplicates:
             raise PluginError(f"two detectors share the instance name {duplicates[0]!r}; give each a 'name:'")
         self.task = task
+        #: learned identifier and confidence calibration from ``fit`` (taskmon.monitor.learned), if any
+        self.identification = identification or Identification()
         self.detectors = list(detectors)
         self.tracker: ActionTracker = tracker if tracker is not None else TimelineTracker(task)
         self.trial_name = trial_name
@@ -226,6 +229,8 @@ class Monitor:
         self._object_boxes_seen = False
         self._last_action: ActionState | None = None
         self._held: dict[str, Held] = {}  # expectations checked and held in finished actions
+        #: (action, evidence features) of each failed action: what fit trains the learned identifier on
+        self.failed_evidence: list[tuple[str, dict[str, float]]] = []
         self._lasting: Lasting | None = None  # a confirmed failure whose effect lasts (FailureMode.persists)
         self._lasting_key: tuple[Any, ...] | None = None  # the action it was confirmed in
         self._reportable: dict[str, frozenset[str]] = {}  # per detector: the check names it can report
@@ -285,7 +290,8 @@ class Monitor:
                 active = frozenset(n for name, names in self._reportable.items() if name not in self.degraded
                                    for n in names)
                 self._current = ActionTally(self.task, action, t, index, self._types, self.fusion.min_duration_s,
-                                            held=self._held, reportable=active, consequence=self._lasting)
+                                            held=self._held, reportable=active, consequence=self._lasting,
+                                            identifier=self.identification.identifier)
                 for name in self.degraded:
                     self._current.mark_degraded(name)
         if not action.known:
@@ -585,6 +591,8 @@ class Monitor:
             tally.add_end_scores(fuse({n: s.normalised for n, s in end_scores.items()}, self.fusion), end_scores)
         report = tally.report()
         self._note_held(tally, report)
+        if tally.failed and tally.consequence is None and len(self.failed_evidence) < self.max_actions:
+            self.failed_evidence.append((report.name, dict(tally.verdict().features)))
         if self._lasting_key is not None and self._lasting_key == self._current_key_of(tally):
             self._lasting = self._lasting_key = None  # decided again on all of the action's evidence below
         if self._lasting is None and report.verdict not in (NOMINAL, UNMONITORED, UNKNOWN_FAILURE):
@@ -686,9 +694,13 @@ class Monitor:
             detectors_ms={name: round(run.seconds / max(run.calls, 1) * 1000.0, 4) for name, run in self._runs.items()},
             features_ms={name: round(sec / frames * 1000.0, 4) for name, sec in self.cache.compute_seconds.items()},
             frame_ms=round(self._step_seconds / frames * 1000.0, 4))
+        calibration = self.identification.confidence
+        if calibration is not None and verdict != UNMONITORED:
+            confidence = calibration(confidence)
         return Report(
             taskmon_version=__version__, task=self.task.task, trial=self.trial_name, verdict=verdict,
             failed_action=failed_action, onset=onset, confidence=round(float(min(max(confidence, 0.0), 1.0)), 4),
+            confidence_calibrated=calibration is not None and verdict != UNMONITORED,
             summary=summary.strip(), actions=list(self._actions), trial_evidence=trial_evidence,
             scores=self.history.timeline() if self._frames else None,
             health=MonitorHealth(frames=self._frames, stale_frames=self._stale_frames,

@@ -160,6 +160,7 @@ def _monitor_one(task: TaskModel, models: Models, trial: Trial, folder: Path, ht
     folder.mkdir(parents=True, exist_ok=True)
     log.debug("monitoring %s into %s", trial.name, folder)
     report = monitor_trial(task, models.detectors, trial, expected_durations=models.expected_durations,
+                           identification=models.identification,
                            artifacts_dir=folder, **monitor_options)
     write_report(report, folder)
     problems.extend(render(report, trial, folder, html=html, video=video))

@@ -46,6 +46,7 @@ from taskmon.metrics.anomaly import (
     roc_curve,
     trial_metrics,
 )
+from taskmon.monitor.learned import expected_calibration_error
 from taskmon.monitor.offline import monitor_trial
 from taskmon.pipeline.batch import trial_paths
 from taskmon.pipeline.models import Models, load_models
@@ -75,13 +76,19 @@ class Collected:
     raw: dict[str, list[np.ndarray]] = field(default_factory=dict)
     failure_modes: list[str | None] = field(default_factory=list)  # the labelled outcome name of failed trials
     named: list[str] = field(default_factory=list)  # the report's verdict of each trial
+    named_symbolic: list[str] = field(default_factory=list)  # what the task model's ranking alone named
+    confidence: list[float] = field(default_factory=list)  # the report's confidence
+    learned: bool = False  # the models have a learned identifier
+    calibrated: bool = False  # the reports' confidence is calibrated
     skipped: list[TrialProblem] = field(default_factory=list)  # trials that failed to load or monitor
 
     def add(self, name: str, times: np.ndarray, labels: np.ndarray, failed: bool, verdict_failed: bool,
             normalised: dict[str, np.ndarray], raw: dict[str, np.ndarray], failure_mode: str | None = None,
-            named: str = NOMINAL) -> None:
+            named: str = NOMINAL, named_symbolic: str | None = None, confidence: float = float("nan")) -> None:
         self.trials.append(name)
         self.named.append(named)
+        self.named_symbolic.append(named if named_symbolic is None else named_symbolic)
+        self.confidence.append(float(confidence))
         self.failure_modes.append(failure_mode if failed else None)
         self.times.append(times)
         self.labels.append(labels)
@@ -137,6 +144,7 @@ def _collect_one(task: TaskModel, models: Models, trial: Trial, out: Collected) 
 
     log.debug("evaluating %s", trial.name)
     report = monitor_trial(task, models.detectors, trial, expected_durations=models.expected_durations,
+                           identification=models.identification,
                            on_frame=on_frame)
     labels = trial.labels.frame_mask(n)
     is_nominal = trial.labels.is_nominal
@@ -145,7 +153,10 @@ def _collect_one(task: TaskModel, models: Models, trial: Trial, out: Collected) 
         labels = np.ones(n, dtype=bool)  # a failed trial without frame ranges: every frame counts
     mode = trial.labels.outcome_name or (f"outcome {trial.labels.outcome}" if trial.labels.outcome else None)
     out.add(trial.name, trial.frame_times.copy(), labels, failed, report.verdict not in (NOMINAL, UNMONITORED),
-            norm, raw, failure_mode=mode or "unnamed failure", named=report.verdict)
+            norm, raw, failure_mode=mode or "unnamed failure", named=report.verdict,
+            named_symbolic=symbolic_verdict(report), confidence=report.confidence)
+    out.learned = out.learned or models.identification is not None and models.identification.identifier is not None
+    out.calibrated = out.calibrated or report.confidence_calibrated
     return True
 
 
@@ -167,11 +178,35 @@ def compute_metrics(data: Collected) -> dict[str, dict[str, Any]]:
         entry["frames_scored"] = int(np.isfinite(norm).sum())
         entry["per_failure_mode"] = per_failure_mode(data, labels, norm)
         result[key] = entry
-    result[FUSED]["identification"] = {"symbolic": identification(data)}
+    result[FUSED]["identification"] = {"symbolic": identification(data, data.named_symbolic)}
+    if data.learned:
+        result[FUSED]["identification"]["learned"] = identification(data, data.named)
+    result[FUSED]["confidence"] = confidence_metrics(data)
     return result
 
 
-def identification(data: Collected) -> dict[str, Any]:
+def symbolic_verdict(report: Any) -> str:
+    """The trial verdict the task model's ranking alone gave (the report's, unless a learned identifier named it)."""
+    action = next((a for a in report.actions if a.name == report.failed_action and a.verdict == report.verdict), None)
+    if action is not None and action.symbolic_verdict:
+        return str(action.symbolic_verdict)
+    return str(report.verdict)
+
+
+def confidence_metrics(data: Collected) -> dict[str, Any]:
+    """Expected calibration error of the reports' confidence (verdict right = the labelled outcome)."""
+    conf, right = [], []
+    for c, failed, truth, named in zip(data.confidence, data.failed, data.failure_modes, data.named):
+        if not np.isfinite(c) or named == UNMONITORED:
+            continue
+        conf.append(c)
+        right.append(named == (truth or "unnamed failure") if failed else named == NOMINAL)
+    return {"calibrated": data.calibrated, "trials": len(conf), "right": int(sum(right)),
+            "mean_confidence": float(np.mean(conf)) if conf else float("nan"),
+            "expected_calibration_error": expected_calibration_error(conf, right)}
+
+
+def identification(data: Collected, named_as: Sequence[str] | None = None) -> dict[str, Any]:
     """How often the named failure mode is the labelled one, over the failed trials the monitor detected.
 
     ``accuracy`` over detected failed trials; ``per_mode`` recall of each
@@ -182,7 +217,8 @@ def identification(data: Collected) -> dict[str, Any]:
     """
     confusion: dict[str, dict[str, int]] = {}
     right = detected = unmonitored = 0
-    for failed, flagged, truth, named in zip(data.failed, data.verdict_failed, data.failure_modes, data.named):
+    names = data.named if named_as is None else named_as
+    for failed, flagged, truth, named in zip(data.failed, data.verdict_failed, data.failure_modes, names):
         if not failed:
             continue
         unmonitored += int(named == UNMONITORED)

@@ -37,6 +37,7 @@ from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
 from taskmon.detectors.discovery import build_detectors
 from taskmon.errors import ModelFileError, PluginError, TaskmonError, TrialError
 from taskmon.features.store import shared_features
+from taskmon.pipeline.identify import learn_identification, write_identification
 from taskmon.pipeline.models import MODELS_FILE, prepare_models_dir, write_models
 from taskmon.pipeline.problems import TrialProblem, load_each
 from taskmon.task.model import DetectorSpec, TaskModel
@@ -56,6 +57,7 @@ class FitData:
     calibration: list[Trial]
     notes: list[str] = field(default_factory=list)
     skipped: list[TrialProblem] = field(default_factory=list)  # trials that failed to load, left out
+    val_names: frozenset[str] = frozenset()  # the trials of the val split (held out for confidence calibration)
 
 
 @dataclass
@@ -108,7 +110,7 @@ def select_trials(folder: str | Path, fail_fast: bool = False) -> FitData:
     calibration = nominal_val or nominal_train
     if not nominal_val:
         notes.append("thresholds calibrated on the nominal training trials (no nominal val trials)")
-    return FitData(nominal_train, train + val, calibration, notes, skipped)
+    return FitData(nominal_train, train + val, calibration, notes, skipped, frozenset(t.name for t in val))
 
 
 class _ProgressBar:
@@ -311,7 +313,11 @@ def _fit_into(task: TaskModel, trials_dir: str | Path, folder: Path, chosen: Seq
         detector.expected_durations = dict(durations)
     stats = fit_detectors(task, chosen, data, target_fpr, progress=progress, warnings=warnings)
     statistics = fit_statistics(trials_dir, data, target_fpr, stats, time.perf_counter() - started)
+    held_out = [t for t in data.labelled_train if t.name in data.val_names] or list(data.calibration)
+    identification, learned = learn_identification(task, chosen, data.labelled_train, held_out, durations)
+    statistics["identification"] = learned
     path = write_models(folder, task, chosen, fit=statistics, action_predictor=predictor_entry,
                         expected_durations=durations)
+    write_identification(folder, identification)
     return FitResult(models_path=path, detectors=chosen, statistics=statistics, expected_durations=durations,
                      data=data, notes=notes, warnings=warnings)

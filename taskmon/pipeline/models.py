@@ -37,6 +37,8 @@ from taskmon.atomic import write_text
 from taskmon.detectors.contract import Detector
 from taskmon.detectors.discovery import detector_class
 from taskmon.errors import ModelFileError
+from taskmon.monitor.learned import Identification
+from taskmon.pipeline.identify import read_identification
 from taskmon.task.model import TaskModel
 
 MODELS_FORMAT = "taskmon-models"
@@ -59,6 +61,8 @@ class Models:
     fit: dict[str, Any] = field(default_factory=dict)
     #: Learned nominal duration per action id (models.json's ``expected_durations_s``), for action progress.
     expected_durations: dict[int, float] = field(default_factory=dict)
+    #: The learned identifier and confidence calibration (identification.json), when fit wrote them.
+    identification: Identification | None = None
 
 
 def _inside(folder: Path, relative: str, what: str) -> Path:
@@ -233,4 +237,5 @@ def load_models(folder: str | Path, task: TaskModel, only: Sequence[str] | None 
         _inside(folder, data["action_predictor"]["dir"], "action_predictor")
         predictor = load_action_predictor(folder, data["action_predictor"], task)
     return Models(folder=folder, task=data["task"], detectors=detectors, action_predictor=predictor,
-                  fit=dict(data.get("fit") or {}), expected_durations=durations)
+                  fit=dict(data.get("fit") or {}), expected_durations=durations,
+                  identification=read_identification(folder))

@@ -79,6 +79,8 @@ class ActionReport(ReportModel):
     identified_by: str | None = Field(default=None, description="Which identifier named the failure mode: "
                                       "'symbolic' (ranking over the task model), 'learned' (fitted on labelled "
                                       "failures) or 'detector' (a detector's own verdict).")
+    symbolic_verdict: str | None = Field(default=None, description="When the learned identifier named the mode: "
+                                         "what the task model's ranking alone named (for comparison).")
     consequence_of: str | None = Field(default=None, description="For an action after a lasting failure: the "
                                        "failure it is a consequence of, as 'mode in action' (e.g. 'book_dropped "
                                        "in approach'); its own alarms are folded into that failure.")
