@@ -23,6 +23,7 @@ robot:
     intrinsics: {fx: 240.0, fy: 240.0, cx: 159.5, cy: 119.5}
     fps: 30
 modalities: [video, joints, wrench, gripper]
+objects: [object, source_container, destination_container, end_effector]
 actions:
   - id: 0
     name: pick
@@ -59,6 +60,13 @@ actions:
         above: -0.25
         below: 0.25
         description: The gripper stays partially closed on the item.
+      - name: item_in_gripper
+        object: object
+        predicate: near
+        to: end_effector
+        within_px: 10
+        after_s: 0.1
+        description: The item moves with the gripper while it is carried (its box touches the gripper's).
   - id: 2
     name: wait
     description: Hold the item above the destination container.
@@ -77,6 +85,12 @@ actions:
         above: -0.25
         below: 0.25
         description: The gripper still holds the item.
+      - name: item_held_waiting
+        object: object
+        predicate: near
+        to: end_effector
+        within_px: 10
+        description: The item is still in the gripper.
   - id: 3
     name: place
     description: Lower the item into the destination container and open the gripper.
@@ -92,6 +106,13 @@ actions:
         when: eventually
         within_s: 1.5
         description: The gripper opens over the destination container.
+      - name: item_in_destination
+        object: object
+        predicate: inside
+        of: destination_container
+        fraction: 0.8
+        when: at_end
+        description: The item lies in the destination container once it is put down.
   - id: 4
     name: move_source
     description: Return above the source container for the next pick.
@@ -107,6 +128,13 @@ actions:
         below: 1.2
         when: at_end
         description: Nothing hangs on the wrist on the way back.
+      - name: item_stays_in_destination
+        object: object
+        predicate: inside
+        of: destination_container
+        fraction: 0.8
+        when: at_end
+        description: The item is still in the destination container when the arm is back at the source.
 action_graph:
   start: [pick]
   end: [move_source]
@@ -134,13 +162,20 @@ failure_modes:
     actions: [move_destination, wait]
     description: The item slipped out of the gripper while it was carried and fell.
     recovery: Pick the item up from where it fell, with a firmer or better centred grasp.
-    signatures: [carrying_force, carrying_gripper, waiting_force, waiting_gripper]
+    signatures: [carrying_force, carrying_gripper, waiting_force, waiting_gripper, item_in_gripper, item_held_waiting]
   - name: empty_grasp
     class_id: 5
     actions: [pick]
     description: The gripper closed beside the item; the robot lifted nothing.
     recovery: Locate the item again and retry the grasp.
-    signatures: [item_grasped, carrying_force, carrying_gripper]
+    signatures: [item_grasped, carrying_force, carrying_gripper, item_in_gripper]
+  - name: placed_beside
+    class_id: 6
+    actions: [place, move_source]
+    description: The item was put down beside the destination container, not in it.
+    recovery: Pick the item up from the table and place it in the destination container; check the container's
+      position.
+    signatures: [item_in_destination, item_stays_in_destination]
 detectors:
   - type: expectations
 fusion: {strategy: max}

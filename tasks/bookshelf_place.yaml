@@ -22,6 +22,7 @@ robot:
     intrinsics: {fx: 240.0, fy: 240.0, cx: 159.5, cy: 119.5}
     fps: 30
 modalities: [video, joints, wrench, gripper]
+objects: [book, shelf, end_effector]
 actions:
   - id: 0
     name: approach
@@ -85,6 +86,11 @@ actions:
         when: eventually
         within_s: 1.0
         description: The gripper opens.
+      - name: book_stays_put
+        object: book
+        predicate: still
+        within_px: 6
+        description: The book does not move while the gripper lets go of it (the camera is still).
   - id: 3
     name: retract
     description: Pull the arm back out of the shelf and tuck it in; the torso goes down.
@@ -102,6 +108,12 @@ actions:
         below: 1.8
         when: at_end
         description: Nothing hangs on the wrist any more once the arm is back.
+      - name: book_in_view
+        object: book
+        predicate: visible
+        fraction: 0.5
+        description: The book stays on the shelf, in view, while the arm retracts (a book that falls off the
+          shelf drops out of the image).
 action_graph:
   start: [approach]
   end: [retract]
@@ -111,7 +123,7 @@ failure_modes:
     actions: [release, retract]
     description: The book was left too close to the edge of the board, tipped over and fell off the shelf.
     recovery: Pick the book up and place it again, pushed deeper into the gap.
-    signatures: [flow_prediction, motion_expectation, unexpected_motion:book]
+    signatures: [book_in_view, book_stays_put, flow_prediction, motion_expectation, unexpected_motion:book]
   - name: books_disturbed
     class_id: 2
     actions: [place]

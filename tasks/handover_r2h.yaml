@@ -56,6 +56,12 @@ actions:
         above: -0.25
         below: 0.25
         description: The gripper stays partially closed on the object.
+      - name: object_in_gripper
+        object: object
+        predicate: near
+        to: end_effector
+        within_px: 10
+        description: The object moves with the gripper on the way to the person.
   - id: 2
     name: interact
     description: The person grasps the object and pulls; the robot feels the pull and opens its gripper.

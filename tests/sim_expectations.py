@@ -41,7 +41,7 @@ def violated(task: TaskModel, trial: Trial) -> set[str]:
             out.add("duration_too_long")
         if end + 1 < len(t) and length < action.duration.min:
             out.add("duration_too_short")
-        for exp in action.expectations:
+        for exp in action.signal_expectations:
             values = signal_values(trial, exp.signal)[start:end + 1]
             times = t[start:end + 1] - t0
             ok = np.ones(len(values), bool)

@@ -9,7 +9,8 @@ the common scale's meaning: 0 nominal, >= 1 alarm.
 
 ``Score.details.violations`` lists the names of the violated
 expectations (the YAML ``name``, or ``duration_too_long``,
-``duration_too_short``, ``action_order``) so the fusion can match a failure
+``duration_too_short``, ``action_order``; object expectations, from
+:mod:`taskmon_plugins.expectations.objects`, by their names too) so the fusion can match a failure
 mode's ``signatures``; ``Score.details.items`` holds each violation with
 its time, value, bound and margin. End-of-action checks (too short,
 ``at_end``, ``eventually`` on an action that ended before its deadline)
@@ -22,6 +23,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 from pydantic import Field
+from taskmon_plugins.expectations.objects import ObjectChecker
 from taskmon_plugins.expectations.rules import (
     ACTION_ORDER,
     DURATION_TOO_LONG,
@@ -83,6 +85,7 @@ class ExpectationDetector(Detector):
         self.checker = ExpectationChecker(task, joint_names=tuple(self.config.joint_names),
                                           check_order=self.config.check_order,
                                           check_durations=self.config.check_durations)
+        self.objects = ObjectChecker(task)  # the expectations about objects (object boxes)
         self.calibration = self.fixed_calibration()
         self.fitted = True
 
@@ -107,6 +110,7 @@ class ExpectationDetector(Detector):
 
     def reset(self) -> None:
         self.checker.reset()
+        self.objects.reset()
 
     def signature_names(self) -> frozenset[str]:
         """The instance name, every YAML expectation's name, and the built-in duration and order checks."""
@@ -115,13 +119,15 @@ class ExpectationDetector(Detector):
 
     def score_frame(self, context: FrameContext) -> Score:
         start = context.trial_start if context.trial_start else None
-        return violations_score(self.checker.frame(context.observation, context.action, start))
+        return violations_score(self.checker.frame(context.observation, context.action, start)
+                                + self.objects.frame(context.observation, context.action, start))
 
     def action_ended(self, action: ActionState, context: FrameContext | None) -> Score:
-        found = self.checker.action_ended(None if context is None else context.time)
+        end = None if context is None else context.time
+        found = self.checker.action_ended(end) + self.objects.action_ended(end)
         score = violations_score(found)
         score.details.extras["action"] = action.name
         return score
 
     def trial_ended(self, context: FrameContext | None) -> Score:
-        return violations_score(self.checker.trial_ended())
+        return violations_score(self.checker.trial_ended() + self.objects.trial_ended())

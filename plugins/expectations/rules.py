@@ -125,7 +125,8 @@ class ExpectationChecker:
         self.check_order = check_order
         self.check_durations = check_durations
         self.rules: dict[int, list[_Rule]] = {
-            a.id: [_Rule(e, signal_reader(e.signal, joint_names)) for e in a.expectations] for a in task.actions}
+            a.id: [_Rule(e, signal_reader(e.signal, joint_names)) for e in a.signal_expectations]
+            for a in task.actions}
         self._tared = {r.reader.name: r.reader for rules in self.rules.values() for r in rules
                        if r.expectation.tare}
         self.reset()

@@ -80,7 +80,7 @@ def task_predicates(task: Any, configured: Sequence[Mapping[str, Any]] | None) -
         return out
     seen: dict[tuple[Any, ...], Predicate] = {}
     for action in task.actions:
-        for e in action.expectations:
+        for e in action.signal_expectations:
             key = (e.signal, e.above, e.below, e.tare)
             if key not in seen:
                 seen[key] = Predicate(e.name, e.signal, e.above, e.below, e.tare)
@@ -226,7 +226,7 @@ class PredicateChainDetector(Detector):
         out: dict[int, list[int]] = {}
         for action in self.task.actions:
             own: dict[int, str] = {}
-            for e in action.expectations:  # the action's own name for a shared predicate
+            for e in action.signal_expectations:  # the action's own name for a shared predicate
                 own.setdefault(index[(e.signal, e.above, e.below, e.tare)], e.name)
             if own:
                 out[action.id] = sorted(own)

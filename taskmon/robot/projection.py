@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from taskmon.robot.camera import NEAR, clip_near, project
+from taskmon.robot.camera import NEAR, clip_near, project, to_camera
 from taskmon.robot.model import RobotModel
 
 
@@ -193,3 +193,69 @@ def expected_body_flow(model: RobotModel, q_prev: np.ndarray, q_now: np.ndarray,
     if return_mask:
         return flow, mask
     return flow
+
+
+def hand_geometries(model: RobotModel, frame: str) -> list[int]:
+    """Indices (into :attr:`RobotModel.geometries`) of the hand that carries ``frame``.
+
+    The hand is the first link at or above ``frame`` that has geometry (climbing fixed joints from a
+    frame-only link such as ``end_effector`` or ``tool0``) and every link below it: the gripper and its
+    fingers. Empty when no link up the fixed chain has geometry.
+    """
+    import xml.etree.ElementTree as ET
+
+    model.frame_id(frame)  # a clear error for an unknown frame
+    root = ET.parse(model.urdf_path).getroot()
+    parent: dict[str, tuple[str, str]] = {}
+    children: dict[str, list[str]] = {}
+    for joint in root.iter("joint"):
+        p, c = joint.find("parent"), joint.find("child")
+        if p is None or c is None:
+            continue
+        parent[c.get("link", "")] = (p.get("link", ""), joint.get("type", ""))
+        children.setdefault(p.get("link", ""), []).append(c.get("link", ""))
+    with_geometry = {g.link for g in model.geometries}
+    link = frame
+    while link not in with_geometry and link in parent and parent[link][1] == "fixed":
+        link = parent[link][0]
+    if link not in with_geometry:
+        return []
+    below, stack = set(), [link]
+    while stack:
+        current = stack.pop()
+        below.add(current)
+        stack.extend(children.get(current, []))
+    return [i for i, g in enumerate(model.geometries) if g.link in below]
+
+
+def frame_box(model: RobotModel, q: np.ndarray, camera_pose: np.ndarray, K: np.ndarray, width: int, height: int,
+              frame: str, geometries: list[int] | None = None, base_frame: str | None = None,
+              half_size_m: float = 0.04) -> np.ndarray | None:
+    """Image box [x0, y0, x1, y1] of the hand carrying ``frame`` at configuration ``q`` (None when out of view).
+
+    The box bounds the projected vertices of ``geometries`` (default :func:`hand_geometries`), clipped to
+    the image as object boxes are; a URDF without hand geometry gives the box of a cube of
+    ``half_size_m`` around the frame. ``camera_pose`` is in ``base_frame`` (the URDF root if None).
+    """
+    if geometries is None:
+        geometries = hand_geometries(model, frame)
+    poses = model.link_poses(q)
+    points = [model.geometries[i].vertices @ poses[i, :3, :3].T + poses[i, :3, 3] for i in geometries]
+    if not points:
+        T = model.frame_pose(q, frame)
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * half_size_m
+        points = [corners + T[:3, 3]]
+    world = np.concatenate(points)
+    if base_frame is not None:
+        base = np.linalg.inv(model.frame_pose(q, base_frame))
+        world = world @ base[:3, :3].T + base[:3, 3]
+    cam = to_camera(world, camera_pose)
+    front = clip_near(cam)
+    if len(front) == 0:
+        return None
+    uv = project(front, K)
+    x0, y0 = uv.min(axis=0)
+    x1, y1 = uv.max(axis=0)
+    if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
+        return None
+    return np.array([max(x0, 0.0), max(y0, 0.0), min(x1, width - 1.0), min(y1, height - 1.0)])

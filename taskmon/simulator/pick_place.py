@@ -14,11 +14,15 @@ the failures come from the same geometry:
 - ``open``: the packaging opens (the lid on its upper end swings open) while carried;
 - ``deconstruction``: the item comes apart; its lower half falls;
 - ``empty_grasp``: the gripper closes beside the item and the robot carries
-  nothing, the item staying in the source container.
+  nothing, the item staying in the source container;
+- ``placed_beside``: the robot misjudges where the destination container is and
+  puts the item down on the table beside it (in front of it or on its side
+  towards the source): every sensor reads as in a nominal place, only the
+  object boxes show it (an ``inside`` object expectation).
 
 Anomalous frames follow the ARMBench annotation (the time the defect is
 first visible): from that frame to the end of the trial, since the defect
-stays in view.
+stays in view; a misplaced item from the put-down (the gripper opening) to the end.
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ from taskmon.simulator.shapes import (
 )
 from taskmon.simulator.world import room, table
 
-FAILURES = ("slip", "open", "deconstruction", "empty_grasp")
+FAILURES = ("slip", "open", "deconstruction", "empty_grasp", "placed_beside")
 FINGERS = (FINGER_JOINT, "gripper_right_finger_joint")
 TABLE_Z = 0.72
 TOTE = (0.30, 0.28, 0.14)  # size x, y, height
@@ -113,8 +117,11 @@ def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np
 
     aim = ee_for(aim)
     above_src = aim + np.array([0.0, 0.0, 0.14])
-    place_pt = ee_for(np.array([dst[0] + rng.uniform(-0.03, 0.03), dst[1] + rng.uniform(-0.03, 0.03),
-                                dst[2] + 0.012 + tall / 2 + 0.03]))
+    place_at = np.array([dst[0] + rng.uniform(-0.03, 0.03), dst[1] + rng.uniform(-0.03, 0.03),
+                         dst[2] + 0.012 + tall / 2 + 0.03])
+    if failure == "placed_beside":  # the container's pose was misjudged: the item goes down on the table beside it
+        place_at = _beside(rng, dst, place_at, tall)
+    place_pt = ee_for(place_at)
     above_dst = place_pt + np.array([0.0, 0.0, 0.12])
     gaze = np.array([0.12, 0.0, -0.12]) + rng.uniform(-0.02, 0.02, 3)
 
@@ -170,6 +177,9 @@ def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np
         t_lid = t_pick + float(rng.uniform(0.2, 0.9)) * (t_wait - t_pick)
         anomalies.append((t_lid, duration))
         events["open_time"] = round(t_lid, 4)
+    if failure == "placed_beside":  # from the put-down on: the item lies beside the container to the end
+        anomalies.append((t_open + 0.1, duration))
+        events["put_down_time"] = round(t_open + 0.1, 4)
     if failure == "empty_grasp":
         anomalies.append((t_lift0 + 0.1, duration))
         events["lift_time"] = round(t_lift0, 4)
@@ -282,6 +292,22 @@ def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np
     return Episode(trajectory=traj, duration=duration, actions=actions, planes=planes, static=static,
                    tracks=tracks, load=load, outcome=failure or "nominal", anomalies=anomalies,
                    background=(170, 172, 176), events=events)
+
+
+BESIDE_GAP = (0.05, 0.08)  # placed_beside: the item's near edge this far (m) from the container's wall
+
+
+def _beside(rng: np.random.Generator, dst: np.ndarray, place_at: np.ndarray, tall: float) -> np.ndarray:
+    """Where the item goes down in a ``placed_beside`` trial: on the table, in front of the destination
+    container (towards the robot) or on its side towards the source container."""
+    out = place_at.copy()
+    gap = float(rng.uniform(*BESIDE_GAP))
+    if rng.random() < 0.5:
+        out[0] = dst[0] - TOTE[0] / 2 - gap - 0.05
+    else:
+        out[1] = dst[1] + TOTE[1] / 2 + gap + 0.05
+    out[2] = TABLE_Z + tall / 2 + 0.03
+    return out
 
 
 def _settled(release: np.ndarray, floor, tall: float) -> np.ndarray:

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from typing import Any
 
 from taskmon.task.graph import start_actions, unreachable_actions
-from taskmon.task.model import BoxROI, ObjectROI, TaskModel
+from taskmon.task.model import BoxROI, ObjectExpectation, ObjectROI, TaskModel
 
 Finding = tuple[tuple[Any, ...], str]
 
@@ -60,7 +60,11 @@ def check_task(task: TaskModel) -> list[Finding]:
                 found.append((where + ("motions", "scene", j, "roi"),
                               f"unknown region {scene.roi!r}; this action's rois are {roi_names}"))
         found += _unique([e.name for e in action.expectations], "name", where + ("expectations",))
+        known = task.known_objects()
         for j, exp in enumerate(action.expectations):
+            if isinstance(exp, ObjectExpectation):
+                found += _object_references(exp, known, roi_names, action.rois, where + ("expectations", j))
+                continue
             needs = _signal_modality(exp.signal)
             if needs not in task.modalities:
                 found.append((where + ("expectations", j, "signal"),
@@ -92,6 +96,29 @@ def check_task(task: TaskModel) -> list[Finding]:
     if task.fusion.strategy == "k_of_n" and task.detectors and task.fusion.k > len(task.detectors):
         found.append((("fusion", "k"), f"k={task.fusion.k} exceeds the number of detectors ({len(task.detectors)})"))
     found += _unique([h.id for h in task.human_actions], "id", ("human_actions",))
+    return found
+
+
+def _object_references(exp: ObjectExpectation, known: list[str], roi_names: list[str], rois: list[Any],
+                       where: tuple[Any, ...]) -> list[Finding]:
+    """Unknown objects (or regions) named by an object expectation."""
+    found: list[Finding] = []
+    hint = "declare it under the task's objects: or in an object region"
+    if exp.object not in known:
+        found.append((where + ("object",), f"unknown object {exp.object!r}; the task's objects are {known} ({hint})"))
+    boxes = [r.name for r in rois if isinstance(r, BoxROI)]
+    for key in ("of", "to", "relative_to"):
+        name = getattr(exp, key)
+        if name is None or name in known or (key == "of" and name in boxes):
+            continue
+        if key == "of" and name in roi_names:
+            found.append((where + (key,), f"region {name!r} follows objects; inside needs an object or a fixed-box "
+                                          f"region ({boxes or 'this action has none'})"))
+            continue
+        extra = f" or this action's fixed-box regions {boxes}" if key == "of" and boxes else ""
+        found.append((where + (key,), f"unknown object {name!r}; the task's objects are {known}{extra} ({hint})"))
+    if exp.target is not None and exp.target == exp.object:
+        found.append((where + ("object",), f"{exp.predicate} relates {exp.object!r} to itself"))
     return found
 
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Tag, model_validator
 
 from taskmon.common import FusionStrategy
 
@@ -166,6 +166,114 @@ class Expectation(Strict):
         return self
 
 
+#: The end effector's box: recorded in a trial's object boxes, or projected from the URDF (forward kinematics).
+END_EFFECTOR = "end_effector"
+
+ObjectPredicate = Literal["visible", "inside", "near", "moved", "still"]
+
+#: Per predicate: its threshold key, the default threshold, and whether the value must be at least
+#: (True) or at most (False) the threshold.
+PREDICATE_THRESHOLDS: dict[str, tuple[str, float, bool]] = {
+    "visible": ("fraction", 0.5, True),
+    "inside": ("fraction", 0.8, True),
+    "near": ("within_px", 10.0, False),
+    "moved": ("by_px", 20.0, True),
+    "still": ("within_px", 5.0, False),
+}
+#: Per predicate: the reference keys it takes (required ones first).
+_PREDICATE_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "visible": ((), ()),
+    "inside": (("of",), ()),
+    "near": ((), ("to",)),
+    "moved": ((), ("relative_to",)),
+    "still": ((), ("relative_to",)),
+}
+
+
+class ObjectExpectation(Strict):
+    """A symbolic expectation on the objects in the image (their boxes in object_boxes.json).
+
+    ``predicate`` says what must hold of ``object``:
+    - ``visible``: at least ``fraction`` (default 0.5) of its box lies in the image;
+    - ``inside``: at least ``fraction`` (default 0.8) of its box lies inside ``of`` (an object's box or a
+      fixed-box region of this action);
+    - ``near``: its box is at most ``within_px`` (default 10) pixels from the box of ``to`` (default
+      ``end_effector``: the object moves with the gripper);
+    - ``moved``: its box centre moved at least ``by_px`` (default 20) pixels since the action started
+      (since ``after_s``), optionally ``relative_to`` another object (cancels the camera's own motion);
+    - ``still``: its box centre moved at most ``within_px`` (default 5) pixels since then.
+
+    Pixels are pixels of the task camera's image (``robot.camera.width``): distances in a trial
+    recorded at another width are scaled to it. ``when``, ``within_s`` and ``after_s`` mean what they
+    mean for signal expectations. A frame without a box for an object is no opinion (occlusion), never
+    a violation, except for ``visible``, whose answer it is.
+    """
+
+    name: str
+    object: str = Field(description="Name of the object (a key of the trial's object boxes).")
+    predicate: ObjectPredicate
+    of: str | None = Field(default=None, description="inside: the container object, or a fixed-box region.")
+    to: str | None = Field(default=None, description="near: the other object (default end_effector).")
+    relative_to: str | None = Field(default=None,
+                                    description="moved / still: measure the motion relative to this object.")
+    fraction: float | None = Field(default=None, gt=0, le=1,
+                                   description="visible / inside: the box's area fraction that must lie in.")
+    within_px: float | None = Field(default=None, ge=0, description="near / still: at most this many pixels.")
+    by_px: float | None = Field(default=None, gt=0, description="moved: at least this many pixels.")
+    when: Literal["always", "eventually", "at_end"] = "always"
+    within_s: float | None = Field(default=None, gt=0)
+    after_s: float = Field(default=0.0, ge=0, description="Ignore this many seconds after the action starts.")
+    description: str | None = None
+
+    @model_validator(mode="after")
+    def _keys(self) -> ObjectExpectation:
+        required, optional = _PREDICATE_KEYS[self.predicate]
+        for key in required:
+            if getattr(self, key) is None:
+                raise ValueError(f"predicate {self.predicate!r} needs {key!r}")
+        for key in ("of", "to", "relative_to"):
+            if getattr(self, key) is not None and key not in required + optional:
+                raise ValueError(f"{key!r} does not apply to predicate {self.predicate!r}")
+        own = PREDICATE_THRESHOLDS[self.predicate][0]
+        for key in ("fraction", "within_px", "by_px"):
+            if getattr(self, key) is not None and key != own:
+                raise ValueError(f"{key!r} does not apply to predicate {self.predicate!r} (it takes {own!r})")
+        if self.when == "eventually" and self.within_s is None:
+            raise ValueError("when: eventually needs 'within_s' (seconds from the action start)")
+        return self
+
+    @property
+    def target(self) -> str | None:
+        """The other object (or region) the predicate relates ``object`` to."""
+        if self.predicate == "near":
+            return self.to or END_EFFECTOR
+        return self.of if self.predicate == "inside" else self.relative_to
+
+    @property
+    def threshold(self) -> float:
+        key, default, _ = PREDICATE_THRESHOLDS[self.predicate]
+        value = getattr(self, key)
+        return default if value is None else float(value)
+
+    @property
+    def at_least(self) -> bool:
+        """True when the predicate's value must be at least its threshold, False when at most."""
+        return PREDICATE_THRESHOLDS[self.predicate][2]
+
+
+def _expectation_kind(value: Any) -> str:
+    if isinstance(value, dict):
+        return "ObjectExpectation" if "object" in value or "predicate" in value else "Expectation"
+    return "ObjectExpectation" if isinstance(value, ObjectExpectation) else "Expectation"
+
+
+#: An action's expectation: on a signal (``signal:``) or on objects (``object:`` and ``predicate:``).
+AnyExpectation = Annotated[
+    Annotated[Expectation, Tag("Expectation")] | Annotated[ObjectExpectation, Tag("ObjectExpectation")],
+    Discriminator(_expectation_kind),
+]
+
+
 class Duration(Strict):
     """Bounds on an action's duration in seconds."""
 
@@ -183,7 +291,19 @@ class Action(Strict):
     relevant: bool = Field(default=True, description="Frames of this action are sampled by video classifiers.")
     rois: list[ROI] = Field(default_factory=list)
     motions: Motions = Field(default_factory=Motions)
-    expectations: list[Expectation] = Field(default_factory=list)
+    expectations: list[AnyExpectation] = Field(
+        default_factory=list,
+        description="Expectations on signals (signal: ...) and on objects (object: ..., predicate: ...).")
+
+    @property
+    def signal_expectations(self) -> list[Expectation]:
+        """The expectations on signals (bounds on gripper, force, joints, tactile)."""
+        return [e for e in self.expectations if isinstance(e, Expectation)]
+
+    @property
+    def object_expectations(self) -> list[ObjectExpectation]:
+        """The expectations on objects (predicates over object boxes)."""
+        return [e for e in self.expectations if isinstance(e, ObjectExpectation)]
 
 
 class ActionGraph(Strict):
@@ -256,6 +376,10 @@ class TaskModel(Strict):
     action_graph: ActionGraph = Field(default_factory=ActionGraph)
     failure_modes: list[FailureMode] = Field(default_factory=list)
     human_actions: list[HumanAction] = Field(default_factory=list)
+    objects: list[str] = Field(
+        default_factory=list,
+        description="Names of the objects the trials have boxes for (object_boxes.json), which object "
+                    "expectations may name; end_effector and the objects of object regions are always known.")
     detectors: list[DetectorSpec] = Field(default_factory=list)
     fusion: Fusion = Field(default_factory=Fusion)
     features: dict[str, dict[str, Any]] = Field(
@@ -300,6 +424,14 @@ class TaskModel(Strict):
             if mode.name == name:
                 return mode
         return None
+
+    def known_objects(self) -> list[str]:
+        """Objects an object expectation may name: ``objects``, those of object regions, end_effector."""
+        names = list(self.objects)
+        for action in self.actions:
+            for roi in action.rois:
+                names += getattr(roi, "objects", None) or []
+        return list(dict.fromkeys([*names, END_EFFECTOR]))
 
     def outcome_names(self) -> dict[int, str]:
         """Outcome id -> name: 0 nominal plus every failure mode."""
