@@ -140,8 +140,8 @@ def test_pixels_are_the_task_cameras_whatever_the_image_size(pick: TaskModel) ->
     """A trial rendered at half the camera's width: thresholds in camera pixels still hold and still catch."""
     detector = ExpectationDetector(pick)
     found = run(detector, simulate_trial(pick, 0, "slip", size=(160, 120)))
-    assert not {"item_in_destination", "item_stays_in_destination"} & names(found)  # thresholds hold at 160 px
     full = run(detector, simulate_trial(pick, 0, "slip", video=False))
+    assert names(found) == names(full)
     a, b = first(found, "item_held_waiting"), first(full, "item_held_waiting")
     assert a["value"] == pytest.approx(b["value"], abs=4.0)  # in 320-px pixels in both
 
