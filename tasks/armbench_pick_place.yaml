@@ -133,8 +133,7 @@ actions:
         predicate: inside
         of: destination_container
         fraction: 0.8
-        when: at_end
-        description: The item is still in the destination container when the arm is back at the source.
+        description: The item stays in the destination container while the arm goes back to the source.
 action_graph:
   start: [pick]
   end: [move_source]
