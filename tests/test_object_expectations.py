@@ -131,6 +131,8 @@ def test_end_effector_box_from_the_urdf_when_the_trial_has_none(pick: TaskModel)
     del trial.object_boxes["end_effector"]
     detector = ExpectationDetector(pick)
     assert {"item_in_gripper", "item_held_waiting"} <= names(run(detector, trial))
+    trial.camera_poses = None  # and without a recorded camera pose: the camera frame by forward kinematics too
+    assert {"item_in_gripper", "item_held_waiting"} <= names(run(detector, trial))
     nominal = simulate_trial(pick, 0, None, video=False)
     del nominal.object_boxes["end_effector"]
     assert names(run(detector, nominal)) == set()
