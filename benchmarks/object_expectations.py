@@ -11,7 +11,7 @@ Two measurements on seeds not used by the tests or while designing:
    with the bundled YAML's expectations detector (``monitor_trial``): the new failure's trial recall, the
    nominal trials' false alarms, and which failure mode the report names.
 
-    python benchmarks/object_expectations.py --out runs/objects              # about 10 min on two cores
+    python benchmarks/object_expectations.py --out runs/objects   # 15-20 min on two shared cores (simulate: most)
     python benchmarks/object_expectations.py --out runs/objects --trials 40 --direct 30
 
 Results go to ``OUT/object_expectations.json``.
