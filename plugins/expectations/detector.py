@@ -115,7 +115,10 @@ class ExpectationDetector(Detector):
 
     def score_frame(self, context: FrameContext) -> Score:
         start = context.trial_start if context.trial_start else None
-        return violations_score(self.checker.frame(context.observation, context.action, start))
+        score = violations_score(self.checker.frame(context.observation, context.action, start))
+        if self.checker.readings:  # each checked signal against its bound, for the report's evidence plots
+            score.details.extras["traces"] = self.checker.readings
+        return score
 
     def action_ended(self, action: ActionState, context: FrameContext | None) -> Score:
         found = self.checker.action_ended(None if context is None else context.time)

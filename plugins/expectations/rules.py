@@ -143,11 +143,13 @@ class ExpectationChecker:
         self._ended: list[tuple[_Run, float]] = []  # runs whose end checks wait for action_ended
         self._last_time: float | None = None
         self._frame_period = 0.0  # latest interval between frames: an action lasts until the next frame
+        self.readings: list[dict[str, Any]] = []  # this frame's checked signals against their bounds (report traces)
 
     # -- per frame ---------------------------------------------------------------------
     def frame(self, observation: Observation, action: ActionState,
               trial_start: float | None = None) -> list[Violation]:
         """Violations that hold at this frame (the running action's checks)."""
+        self.readings = []
         if self._trial_start is None:
             self._trial_start = observation.time if trial_start is None else trial_start
         self._update_tare(observation)
@@ -213,6 +215,9 @@ class ExpectationChecker:
         if elapsed + _EPS < e.after_s:
             return []
         finite = math.isfinite(value)
+        if finite:
+            self.readings.append({"name": e.name, "label": self._label(rule), "value": float(value),
+                                  "unit": rule.reader.unit, "above": e.above, "below": e.below, "when": e.when})
         if finite:
             run.last_value[e.name] = value
         if e.when == "always":

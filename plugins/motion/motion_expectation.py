@@ -224,10 +224,13 @@ class MotionExpectationDetector(Detector):
         size = frame.size
         alpha = float(self.config["smooth"])
         out: dict[str, np.ndarray] = {}
+        self._boxes: dict[str, tuple[int, int, int, int]] = {}  # this frame's regions, for the report's traces
+        self._size = (int(size[0]), int(size[1]))
         for name, roi, _ in self._regions(context.action.id):
             box = (0, 0, size[0], size[1]) if roi is None else self._box(roi, context, size)
             if box is None:
                 continue
+            self._boxes[name] = tuple(int(v) for v in box)  # type: ignore[assignment]
             x0, y0, x1, y1 = box
             region = None if keep is None else keep[y0:y1, x0:x1]
             excluded = self._excluded(roi, context, size, box)
@@ -364,6 +367,8 @@ class MotionExpectationDetector(Detector):
         best: tuple[float, str, str] | None = None  # z, sentence, check
         missing: list[tuple[float, str, str]] = []
         per_region: dict[str, float] = {}
+        traces: list[dict[str, Any]] = []  # each region's statistic against its nominal band (report evidence)
+        boxes = getattr(self, "_boxes", {})
         action = action_name or f"action {action_id}"
         for name, roi, mode in self._regions(action_id):
             if name not in stats or (int(action_id), name) not in self.stats:
@@ -375,6 +380,10 @@ class MotionExpectationDetector(Detector):
             z_mag = float(max((value[i] - mean[i]) / spread[i] for i in (MAG, MOVING, PEAK)))
             z_dir = float(np.max(np.abs(value[VX:VY + 1] - mean[VX:VY + 1]) / spread[VX:VY + 1]))
             unexpected = max(z_mag, min(z_dir, z_mag + 3.0))  # direction counts once something moves
+            where = {"box": list(boxes[name]), "size": list(self._size)} if name in boxes else {}
+            traces.append({"name": f"unexpected_motion:{name}", "label": f"motion in region '{name}'",
+                           "value": float(value[MAG]), "unit": "px/frame", "mean": float(mean[MAG]),
+                           "spread": float(spread[MAG]), **where})
             candidates = [(unexpected, f"unexpected_motion:{name}",
                            (f"unexpected motion in region '{name}' during '{action}': "
                                         f"{value[MAG]:.2f} px/frame on average, {value[MOVING]:.0%} of it moving, "
@@ -388,6 +397,9 @@ class MotionExpectationDetector(Detector):
                 if progress > 1.0 and self.config["extrapolate_missing"]:
                     expected = learned.mean[-1, CUM] * progress  # running late: still owed at the nominal rate
                 z_miss = float(self.config["missing_weight"]) * (expected - value[CUM]) / spread_c
+                traces.append({"name": f"missing_motion:{name}", "label": f"motion accumulated in region '{name}'",
+                               "value": float(value[CUM]), "unit": "px", "mean": float(expected),
+                               "spread": float(spread_c), **where})
                 candidates.append((z_miss, f"missing_motion:{name}",
                                    (f"missing motion in region '{name}' during '{action}': "
                                             f"{value[CUM]:.1f} px accumulated by {progress:.0%} of the action, "
@@ -411,7 +423,7 @@ class MotionExpectationDetector(Detector):
         value, evidence = float(np.mean(self._recent)), best[1]
         # the check that deviates most, named as failure-mode signatures can name it ("unexpected_motion:book")
         details = ScoreDetails(check=best[2], extras={"regions": per_region, "progress": progress,
-                                                     "frame_deviation": best[0]})
+                                                     "frame_deviation": best[0], "traces": traces})
         if self._carried is not None and self._carried[0] > value:
             value = self._carried[0]
             evidence = f"still unresolved from the previous action: {self._carried[1]}"

@@ -56,6 +56,7 @@ from taskmon.report.model import (
     Segment,
     Timings,
 )
+from taskmon.report.traces import TraceRecorder
 from taskmon.task.model import TaskModel
 from taskmon.tracking.timeline import TimelineTracker
 from taskmon.trial.trial import GRIPPER, JOINT_POSITIONS, JOINT_VELOCITIES, TACTILE, WRENCH
@@ -217,6 +218,7 @@ class Monitor:
         self._trial_evidence: list[DetectorEvidence] = []
         self._trial_scores: dict[str, DetectorScore] = {}
         self._artifacts: list[Artifact] = []
+        self._traces = TraceRecorder()  # physical signals behind the scores, for the report's evidence plots
         self._stalls: list[DetectorStall] = []
         self._rejected = 0
         self._errors = 0
@@ -300,6 +302,8 @@ class Monitor:
             score = self._score(run, context)
             if score is not None:
                 scores[name] = score
+                if score.details.extras:
+                    self._traces.add(name, t, index, score.details.extras, action.name)
         try:
             self.frames.end_frame()
         except Exception as exc:  # noqa: BLE001 - a feature plugin must not stop the monitor
@@ -637,6 +641,8 @@ class Monitor:
                        else "No action was tracked in this trial.")
         warnings = list(self._warnings)
         warnings.extend(self._absent_objects())
+        if self._traces.malformed:
+            warnings.append(f"{self._traces.malformed} malformed signal traces in score details were ignored")
         if self._dropped_actions:
             warnings.append(f"{self._dropped_actions} older action reports were dropped to bound memory "
                             f"(max_actions = {self.max_actions}); nominal ones go first")
@@ -665,5 +671,5 @@ class Monitor:
                                  scored_frames=self._scored_frames, rejected_observations=self._rejected,
                                  monitor_errors=self._errors, degraded=self.degraded, stalls=list(self._stalls),
                                  nan_readings=dict(sorted(self._inputs.nan.items())), warnings=warnings),
-            timings=timings, artifacts=list(self._artifacts),
+            timings=timings, artifacts=list(self._artifacts), traces=self._traces.traces(),
             predicted_human_actions=self._predicted_human_actions())

@@ -41,7 +41,7 @@ from taskmon.trial.layouts import find_trials, layout_of, load_trial
 from taskmon.trial.trial import Trial
 
 REPORT_FILE = "report.json"
-VIDEO_FILE = "annotated.mp4"
+VIDEO_FILE = "annotated.webm"  # VP8 WebM: browsers play it inside report.html
 
 log = logging.getLogger(__name__)
 

@@ -19,7 +19,6 @@ from taskmon.common import Level
 REPORT_SCHEMA_VERSION = 1
 
 
-
 class ReportModel(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -93,6 +92,31 @@ class ScoreTimeline(ReportModel):
     levels: list[Level] = Field(default_factory=list)
     frames_per_sample: int = Field(default=1, ge=1, description="Frames merged into each sample (maximum score, "
                                    "worst level) once a long run outgrew full resolution.")
+
+
+class SignalTrace(ReportModel):
+    """A physical signal a detector checked, frame by frame, against its bound or nominal band.
+
+    Filled from the ``traces`` key of the detectors' score details
+    (:mod:`taskmon.report.traces`); the report plots it with its unit.
+    """
+
+    detector: str
+    name: str = Field(description="The expectation or region check (what a failure-mode signature names).")
+    label: str = Field(description="What was measured (a signal such as 'wrench.fz', or a region statistic).")
+    unit: str = ""
+    kind: Literal["bound", "band"] = Field(description="'bound': a limit from the task YAML; 'band': a nominal "
+                                           "mean +- spread learned from nominal trials.")
+    times: list[float]
+    values: list[float | None]
+    lower: list[float | None] = Field(default_factory=list, description="Lowest acceptable value per sample.")
+    upper: list[float | None] = Field(default_factory=list, description="Highest acceptable value per sample.")
+    mean: list[float | None] = Field(default_factory=list, description="Nominal mean per sample (bands).")
+    boxes: dict[str, list[float]] = Field(default_factory=dict, description="Frame -> region box [x0, y0, x1, y1] "
+                                          "measured on that frame, in an image of image_size.")
+    image_size: list[int] | None = None
+    actions: list[str] = Field(default_factory=list, description="Actions in which it was checked.")
+    frames_per_sample: int = Field(default=1, ge=1)
 
 
 class Segment(ReportModel):
@@ -181,3 +205,5 @@ class Report(ReportModel):
     timings: Timings = Field(default_factory=Timings)
     ground_truth: GroundTruth | None = None
     artifacts: list[Artifact] = Field(default_factory=list)
+    traces: list[SignalTrace] = Field(default_factory=list, description="Physical signals the detectors checked, "
+                                      "against their bounds or nominal bands, for the evidence plots.")

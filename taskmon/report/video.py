@@ -5,12 +5,22 @@ so far (nominal until the failure's onset, then the failure mode in red), a
 bar per detector showing its normalised score against the threshold, and a
 strip at the bottom with the action timeline and a cursor. A trial without
 video gets the same annotations on a plain background, so the video always
-has one frame per trial frame. Written with OpenCV's ``mp4v`` codec.
+has one frame per trial frame. The regions a detector measured (the
+``box`` of its signal traces, :mod:`taskmon.report.traces`) are outlined,
+the one that deviates most after a failure's onset in red.
+
+Written as WebM (VP8 by default, VP9 on request) through OpenCV, so that
+browsers play it in the report page (``report.html`` embeds it with a
+``<video>`` element); an ``.mp4`` path still gets OpenCV's ``mp4v``, which
+desktop players read but browsers do not.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -19,10 +29,54 @@ from taskmon.atomic import write_with
 from taskmon.common import NOMINAL
 from taskmon.errors import TrialError
 from taskmon.report.model import Report
+from taskmon.report.traces import deviating_region, region_boxes
 from taskmon.trial.native import check_video_written
 from taskmon.trial.trial import Trial
 
 _BG = (40, 40, 40)
+#: fourcc per codec name; WebM for browsers, mp4v for an .mp4 path (desktop players).
+CODECS = {"vp8": "VP80", "vp9": "VP90", "mp4v": "mp4v"}
+DEFAULT_CODEC = "vp8"  # VP9 files are about 15 % smaller but take 5x longer to encode on a CPU
+
+
+def check_webm_written(path: Path, frames: int, shown_as: Path | None = None) -> None:
+    """A finished WebM starts with the EBML header and decodes to every frame written (a full disk cuts it)."""
+    import cv2
+
+    whole = False
+    if path.exists() and path.stat().st_size > 4:
+        with open(path, "rb") as handle:
+            whole = handle.read(4) == b"\x1a\x45\xdf\xa3"
+        if whole:
+            capture = cv2.VideoCapture(str(path))
+            count = 0
+            try:
+                while capture.grab():
+                    count += 1
+            finally:
+                capture.release()
+            whole = count == frames
+    if not whole:
+        raise TrialError(f"{shown_as or path}: the video writer could not write all {frames} frames "
+                         f"(disk full or file size limit?); nothing was written at this path")
+
+
+@contextlib.contextmanager
+def _quiet_stderr() -> Iterator[None]:
+    """OpenCV's FFmpeg backend prints (with fprintf, past any log level) that WebM carries no fourcc tag:
+    true and harmless, so the file descriptor 2 goes to /dev/null while the writer opens."""
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def _hex_bgr(colour: str) -> tuple[int, int, int]:
@@ -50,13 +104,23 @@ def _timeline_lookup(report: Report, times: np.ndarray) -> tuple[np.ndarray, dic
 
 
 def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fps: float | None = None,
-                          width: int | None = None) -> Path:
-    """Write the annotated video (one frame per trial frame) to ``out_path`` and return it."""
+                          width: int | None = None, codec: str | None = None) -> Path:
+    """Write the annotated video (one frame per trial frame) to ``out_path`` and return it.
+
+    ``codec``: ``vp8`` (default for a ``.webm`` path), ``vp9``, or ``mp4v`` (default for ``.mp4``).
+    """
     import cv2
 
     from taskmon.report.html import DETECTOR_COLOURS, action_colours
 
     out = Path(out_path)
+    webm = out.suffix.lower() == ".webm"
+    codec = codec or (DEFAULT_CODEC if webm else "mp4v")
+    if codec not in CODECS:
+        raise TrialError(f"{out}: unknown video codec {codec!r}, expected one of {', '.join(CODECS)}")
+    if webm == (codec == "mp4v"):
+        raise TrialError(f"{out}: codec {codec!r} does not go in a {out.suffix or 'suffix-less'} file "
+                         f"(vp8 and vp9 in .webm, mp4v in .mp4)")
     n = trial.n_frames
     if n == 0:
         raise TrialError(f"trial {trial.name!r} has no frames: nothing to annotate")
@@ -66,7 +130,7 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
         h0, w0 = first.shape[:2]
     else:
         w0, h0 = 640, 360
-    w = int(width or min(max(w0, 480), 960))
+    w = int(width or min(max(w0, 320), 960))
     h_img = max(2, int(round(h0 * w / w0)))
     detectors = list(report.scores.detectors) if report.scores is not None else []
     banner = 46 + 20 * len(detectors)
@@ -91,9 +155,10 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
     font = cv2.FONT_HERSHEY_SIMPLEX
 
     def draw(tmp: Path) -> None:
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
+        with _quiet_stderr():
+            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*CODECS[codec]), float(fps), (w, h))
         if not writer.isOpened():
-            raise TrialError(f"{out}: OpenCV cannot write an mp4v video here")
+            raise TrialError(f"{out}: OpenCV cannot write a {codec} video here (its FFmpeg lacks the encoder)")
         try:
             for i in range(n):
                 canvas = np.full((h, w, 3), _BG, dtype=np.uint8)
@@ -101,6 +166,22 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
                     image = cv2.cvtColor(np.asarray(trial.frames[i], dtype=np.uint8), cv2.COLOR_RGB2BGR)
                     canvas[banner:banner + h_img, :w] = cv2.resize(image, (w, h_img))
                 t = float(times[i])
+                deviating = deviating_region(report, i, t)
+                for tr, box in region_boxes(report, i):
+                    whole = tr.image_size is not None and box[0] <= 0 and box[1] <= 0 \
+                        and box[2] >= tr.image_size[0] and box[3] >= tr.image_size[1]
+                    if deviating != tr.name and (whole or tr.name.startswith("missing_motion:")):
+                        continue  # each region once (not the whole image) unless it is the deviating one
+                    sx = w / float(tr.image_size[0]) if tr.image_size else w / float(w0)
+                    sy = h_img / float(tr.image_size[1]) if tr.image_size else h_img / float(h0)
+                    x0, y0, x1, y1 = (int(round(box[0] * sx)), banner + int(round(box[1] * sy)),
+                                      int(round(box[2] * sx)) - 1, banner + int(round(box[3] * sy)) - 1)
+                    red = tr.name == deviating
+                    cv2.rectangle(canvas, (x0, y0), (x1, y1), (40, 40, 230) if red else (200, 200, 200),
+                                  2 if red else 1)
+                    region = tr.name.split(":", 1)[-1]
+                    cv2.putText(canvas, region, (x0 + 3, y0 + 12), font, 0.38,
+                                (40, 40, 230) if red else (220, 220, 220), 1, cv2.LINE_AA)
                 k = int(frame_action[i])
                 action = report.actions[k] if k >= 0 else None
                 failed_now = action is not None and action.verdict != NOMINAL and action.onset is not None \
@@ -134,6 +215,9 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
                 writer.write(canvas)
         finally:
             writer.release()
-        check_video_written(tmp, n, shown_as=out)
+        if webm:
+            check_webm_written(tmp, n, shown_as=out)
+        else:
+            check_video_written(tmp, n, shown_as=out)
 
     return write_with(out, draw)
