@@ -60,6 +60,10 @@ class MappingError(TaskmonError):
     """A ROS bag topic mapping is malformed or names topics the bag lacks."""
 
 
+class ReportError(TaskmonError):
+    """A saved report (report.json) that cannot be read."""
+
+
 class ModelFileError(TaskmonError):
     """A saved detector model is missing, foreign (not written by taskmon) or corrupt."""
 

@@ -70,17 +70,17 @@ def test_html_has_timeline_scores_explanation_and_key_frames(reports, tmp_path):
     # the explanation in plain words, with the recovery hint
     assert "stop, look for the book on the floor and grasp it again" in text
     assert "gripper = -0.50, expected above 0.25" in text
-    assert "drop during “carry” at 3.80 s" in text
+    assert "drop during “carry” at t = 3.80 s" in text
     # the timeline: one band per action, the failed one outlined in red, named
     bands = re.findall(r'<rect x="[\d.]+" y="24" width="[\d.]+" height="34" fill="(#[0-9a-f]{6})"'
                        r'( stroke="#d62828")?', text)
     assert len(bands) == 4 and [bool(b[1]) for b in bands] == [False, False, True, False]
     assert ">carry</text>" in text
     # score curves with a threshold per panel (fused + 1 detector)
-    assert text.count('class="threshold"') == 2 and "<polyline" in text
+    assert text.count('class="threshold"') == 2 + 2 and "<polyline" in text  # + the bound of each violated signal
     # key frames as embedded JPEG at the onset and action boundaries, no external resources
     assert text.count("data:image/jpeg;base64,") == len(key_frame_list(report)) >= 5
-    assert not re.search(r'(src|href)="https?:', text) and "<script" not in text
+    assert not re.search(r'(src|href)="https?:', text) and not re.search(r"<script[^>]* src=", text)
     assert "Ground truth recorded with the trial: <b>drop</b> ✔ agrees" in text
 
 
@@ -111,12 +111,15 @@ def test_report_without_video_or_scores_still_renders(reports, tmp_path):
     assert "no key frames" in text and "No score timeline" in text
 
 
-def test_annotated_video_has_the_trials_frame_count(reports, tmp_path):
+@pytest.mark.parametrize("suffix", [".webm", ".mp4"])
+def test_annotated_video_has_the_trials_frame_count(reports, tmp_path, suffix):
     import cv2
 
     for drop in (True, False):
         report, tr = reports[drop]
-        path = write_annotated_video(report, tr, tmp_path / f"{tr.name}.mp4")
+        path = write_annotated_video(report, tr, tmp_path / f"{tr.name}{suffix}")
+        if suffix == ".webm":
+            assert path.read_bytes()[:4] == b"\x1a\x45\xdf\xa3"  # EBML: a WebM browsers play
         capture = cv2.VideoCapture(str(path))
         count = 0
         last = None
@@ -156,7 +159,7 @@ def test_report_and_video_writes_are_atomic(reports, tmp_path, monkeypatch):
     report, tr = reports[True]
     path = write_html(report, tr, tmp_path)
     before = path.read_text()
-    video = write_annotated_video(report, tr, tmp_path / "video.mp4")
+    video = write_annotated_video(report, tr, tmp_path / "video.webm")
     video_bytes = video.read_bytes()
 
     def full(*_):
@@ -169,4 +172,4 @@ def test_report_and_video_writes_are_atomic(reports, tmp_path, monkeypatch):
         write_annotated_video(report, tr, video)
     monkeypatch.undo()
     assert path.read_text() == before and video.read_bytes() == video_bytes
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.html", "video.mp4"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.html", "video.webm"]

@@ -34,6 +34,7 @@ COMMANDS = (
     "fit",
     "monitor",
     "eval",
+    "report",
     "validate",
     "schema",
     "info",

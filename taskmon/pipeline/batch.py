@@ -25,23 +25,25 @@ from __future__ import annotations
 
 import importlib
 import logging
+import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from taskmon.atomic import output_lock, write_text
+from taskmon.atomic import output_lock, write_text, write_with
 from taskmon.errors import TaskmonError
 from taskmon.monitor.offline import monitor_trial
 from taskmon.pipeline.models import Models
 from taskmon.pipeline.problems import TrialProblem, attempt
-from taskmon.report.model import Artifact, Report
+from taskmon.report.model import Artifact, Report, load_report
 from taskmon.task.model import TaskModel
 from taskmon.trial.layouts import find_trials, layout_of, load_trial
 from taskmon.trial.trial import Trial
 
 REPORT_FILE = "report.json"
 VIDEO_FILE = "annotated.webm"  # VP8 WebM: browsers play it inside report.html
+OLD_VIDEO_FILE = "annotated.mp4"  # what taskmon wrote before (mp4v, which browsers refuse)
 
 log = logging.getLogger(__name__)
 
@@ -85,15 +87,20 @@ def _renderer(module: str, function: str) -> Any | None:
     return getattr(mod, function, None)
 
 
-def render(report: Report, trial: Trial, folder: Path, html: bool = True, video: bool = True) -> list[str]:
-    """Write report.html and the annotated video next to report.json; returns problems met."""
+def render(report: Report, trial: Trial | None, folder: Path, html: bool = True, video: bool = True,
+           base_dir: Path | None = None) -> list[str]:
+    """Write report.html and the annotated video next to report.json; returns problems met.
+
+    ``base_dir``: where the report's relative artifact paths are (default ``folder``); without a trial
+    only the HTML is written (no frames: no video, no key frames).
+    """
     problems: list[str] = []
-    if video and trial.has_video:
+    if video and trial is not None and trial.has_video:
         write_video = _renderer("taskmon.report.video", "write_annotated_video")
         if write_video is not None:
             try:
                 write_video(report, trial, folder / VIDEO_FILE)
-                report.artifacts = [a for a in report.artifacts if a.path != VIDEO_FILE]
+                report.artifacts = [a for a in report.artifacts if a.path not in (VIDEO_FILE, OLD_VIDEO_FILE)]
                 report.artifacts.append(Artifact(kind="video", path=VIDEO_FILE,
                                                  caption="annotated video (action, scores, verdict per frame)"))
             except Exception as exc:  # noqa: BLE001 - keep the JSON report whatever the renderer does
@@ -102,10 +109,47 @@ def render(report: Report, trial: Trial, folder: Path, html: bool = True, video:
         write_html = _renderer("taskmon.report.html", "write_html")
         if write_html is not None:
             try:
-                write_html(report, trial, folder)
+                write_html(report, trial, folder, base_dir=base_dir)
             except Exception as exc:  # noqa: BLE001
-                problems.append(f"{trial.name}: HTML report failed: {type(exc).__name__}: {exc}")
+                problems.append(f"{report.trial}: HTML report failed: {type(exc).__name__}: {exc}")
     return problems
+
+
+def rerender(report_path: str | Path, out: str | Path, trial_path: str | Path | None = None, *,
+             html: bool = True, video: bool = True) -> tuple[Report, list[str]]:
+    """Render a saved report again (from the live node, another machine, an older taskmon) into ``out``.
+
+    With ``trial_path`` (the recording it was made from) the annotated video and the key frames are
+    made from its frames; without it the page is rendered from the report alone and a video already
+    beside the report is copied along. ``out/report.json`` is written too. Returns the report and the
+    problems met (a trial that does not match the report, a renderer that failed).
+    """
+    source = Path(report_path)
+    report = load_report(source)
+    source_dir = source if source.is_dir() else source.parent
+    out = Path(out)
+    problems: list[str] = []
+    trial = load_trial(trial_path) if trial_path is not None else None
+    if trial is not None:
+        if trial.name != report.trial:
+            problems.append(f"{trial_path}: trial {trial.name!r} is not the report's trial {report.trial!r}; "
+                            "rendered anyway")
+        if report.health.frames and trial.n_frames != report.health.frames:
+            problems.append(f"{trial_path}: {trial.n_frames} frames, the report monitored {report.health.frames}; "
+                            "frame numbers may not match")
+    out.mkdir(parents=True, exist_ok=True)
+    with output_lock(out, "taskmon report"):
+        same = out.resolve() == source_dir.resolve()
+        if trial is None and video and not same:
+            for artifact in [a for a in report.artifacts if a.kind == "video"]:
+                src = source_dir / artifact.path
+                if src.is_file() and not Path(artifact.path).is_absolute():
+                    target = out / artifact.path
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    write_with(target, lambda tmp, src=src: shutil.copyfile(src, tmp))
+        problems.extend(render(report, trial, out, html=html, video=video, base_dir=source_dir))
+        write_report(report, out)
+    return report, problems
 
 
 def write_report(report: Report, folder: Path) -> Path:

@@ -847,7 +847,7 @@ SCRIPT = """
   function frameOf(t){var ts=clock.times,fs=clock.frames;if(t<=ts[0])return fs[0];
     for(var i=1;i<ts.length;i++){if(t<=ts[i]){var a=ts[i-1],b=ts[i];
       return fs[i-1]+(b>a?(t-a)/(b-a):0)*(fs[i]-fs[i-1]);}}return fs[fs.length-1];}
-  function timeOf(v){var f=v*clock.fps,ts=clock.times,fs=clock.frames;if(f<=fs[0])return ts[0];
+  function timeOf(v){var f=Math.min(Math.floor(v*clock.fps+1e-6),clock.n-1),ts=clock.times,fs=clock.frames;if(f<=fs[0])return ts[0];
     for(var i=1;i<fs.length;i++){if(f<=fs[i]){var a=fs[i-1],b=fs[i];
       return ts[i-1]+(b>a?(f-a)/(b-a):0)*(ts[i]-ts[i-1]);}}return ts[ts.length-1];}
   var charts=[].slice.call(document.querySelectorAll('svg.seek'));

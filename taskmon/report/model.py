@@ -10,11 +10,14 @@ hint; score timelines and key frames back it up.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from taskmon.common import Level
+from taskmon.errors import ReportError
 
 REPORT_SCHEMA_VERSION = 1
 
@@ -207,3 +210,33 @@ class Report(ReportModel):
     artifacts: list[Artifact] = Field(default_factory=list)
     traces: list[SignalTrace] = Field(default_factory=list, description="Physical signals the detectors checked, "
                                       "against their bounds or nominal bands, for the evidence plots.")
+
+
+def load_report(path: str | Path) -> Report:
+    """Read a saved ``report.json`` (or a folder holding one); a bad file is one :class:`ReportError` line."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "report.json"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ReportError(f"{path}: no such report file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ReportError(f"{path}: cannot read: {exc}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ReportError(f"{path}:{exc.lineno}:{exc.colno}: not JSON: {exc.msg}") from None
+    if not isinstance(data, dict):
+        raise ReportError(f"{path}: expected a JSON object (a taskmon report), got {type(data).__name__}")
+    version = data.get("schema_version")
+    if version != REPORT_SCHEMA_VERSION:
+        raise ReportError(f"{path}: schema_version: expected {REPORT_SCHEMA_VERSION} (a taskmon report), "
+                          f"got {version!r}")
+    try:
+        return Report.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or "(top level)"
+        more = f" (and {exc.error_count() - 1} more problems)" if exc.error_count() > 1 else ""
+        raise ReportError(f"{path}: {where}: {first.get('msg', 'invalid')}{more}") from None
