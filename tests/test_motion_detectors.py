@@ -115,6 +115,15 @@ def test_motion_expectation_flags_missing_and_unexpected_motion(task, nominal, t
     assert "missing motion" in sentence and "'hand'" in sentence and "'hand_over'" in sentence
     # named as a failure mode's signatures can name it
     assert scores_nobody[-1][1].details["expectation"] == "missing_motion:hand"
+    # the report's evidence: each region's statistic against its nominal band, with the region's box
+    traces = {t["name"]: t for t in scores_nobody[-1][1].details["traces"]}
+    hand = traces["missing_motion:hand"]
+    assert hand["unit"] == "px" and hand["value"] < hand["mean"] - hand["spread"]
+    calm_hand = {t["name"]: t for t in scores_calm[-1][1].details["traces"]}["missing_motion:hand"]
+    assert calm_hand["value"] >= calm_hand["mean"] - calm_hand["spread"]
+    x0, y0, x1, y1 = hand["box"]
+    assert 0 <= x0 < x1 <= hand["size"][0] and 0 <= y0 < y1 <= hand["size"][1] and (x1 - x0) < hand["size"][0]
+    assert traces["unexpected_motion:image"]["box"] == [0, 0, *hand["size"]]
     falling = synthetic_trial(task, 60, seed=7, events=SceneEvents(fall_at=10, hand_at=36))
     scores_fall = list(replay(detector, falling))
     fall = np.array([s.value for _, s in scores_fall[12:25]])
