@@ -332,6 +332,19 @@ def _deviation(trace: SignalTrace, indices: Sequence[int]) -> float:
     return worst
 
 
+def violating(trace: SignalTrace, indices: Sequence[int]) -> list[int]:
+    """The samples that break the check: every one out of bounds for 'always' (and bands); the last one for
+    'at_end'; for 'eventually' all of them when none came within bounds, else none."""
+    bad = [i for i in indices if _outside(trace, i)]
+    if trace.when == "at_end":
+        last = [i for i in indices if trace.values[i] is not None][-1:]
+        return [i for i in last if i in bad]
+    if trace.when == "eventually":
+        valid = [i for i in indices if trace.values[i] is not None]
+        return valid if valid and len(bad) == len(valid) else []
+    return bad
+
+
 def evidence_traces(report: Report, start: float, end: float) -> list[SignalTrace]:
     """The traces that explain a failure between ``start`` and ``end``: every bound violated in the window,
     then per detector the band trace that deviates most (when it leaves its band)."""
@@ -342,7 +355,7 @@ def evidence_traces(report: Report, start: float, end: float) -> list[SignalTrac
         if not indices:
             continue
         if trace.kind == "bound":
-            if any(_outside(trace, i) for i in indices):
+            if violating(trace, indices):
                 chosen.append(trace)
         else:
             z = _deviation(trace, indices)
@@ -356,6 +369,11 @@ def _bound_words(trace: SignalTrace, indices: Sequence[int]) -> str:
     unit = f" {trace.unit}" if trace.unit else ""
     if trace.kind == "band":
         return "grey band: nominal mean ± spread at this point of the action, learned from nominal trials"
+    when = {"eventually": " at least once", "at_end": " at the end of the action"}.get(trace.when or "", "")
+    return _limits(trace, indices, unit) + when
+
+
+def _limits(trace: SignalTrace, indices: Sequence[int], unit: str) -> str:
     lows = {round(trace.lower[i], 6) for i in indices if i < len(trace.lower) and trace.lower[i] is not None}
     highs = {round(trace.upper[i], 6) for i in indices if i < len(trace.upper) and trace.upper[i] is not None}
     low = f"{min(lows):.3g}{unit}" if lows else None
@@ -398,24 +416,26 @@ def trace_svg(trace: SignalTrace, axis: _Axis, onset: float | None) -> str:
                 parts.append(f'<polyline points="{points}" fill="none" class="threshold"/>')
     for points in _polyline(times, values, axis, y_of):
         parts.append(f'<polyline points="{points}" fill="none" stroke="#1f3b73" stroke-width="2"/>')
-    bad = [i for i in indices if _outside(trace, i)]
+    bad = violating(trace, indices)
     for i in bad:
         parts.append(f'<circle cx="{axis.x(trace.times[i]):.1f}" cy="{y_of(trace.values[i]):.1f}" r="2.6" '  # type: ignore[arg-type]
                      f'class="violation"/>')
     if bad:
         first = trace.times[bad[0]]
-        parts.append(f'<text x="{axis.x(first) + 4:.1f}" y="{top + 12}" class="onset">first out at '
+        words = {"at_end": "out at the end", "eventually": "never within bounds"}.get(trace.when or "", "first out")
+        x = axis.x(first)
+        anchor, x = ("end", x - 4) if x > WIDTH - 260 else ("start", x + 4)
+        parts.append(f'<text x="{x:.1f}" y="{top + panel - 6}" class="onset" text-anchor="{anchor}">{words} at '
                      f't = {first - axis.clock:.2f} s</text>')
     if onset is not None and _finite(onset):
         xo = axis.x(onset)
         parts.append(f'<line x1="{xo:.1f}" y1="{top}" x2="{xo:.1f}" y2="{top + panel}" stroke="{FAIL}" '
                      'stroke-dasharray="2 3"/>')
-    unit = f" ({trace.unit})" if trace.unit else ""
     parts.append(_label(LEFT - 8, top + panel / 2, trace.label)
                  + f'<text x="{LEFT - 8}" y="{top + panel / 2 + 24}" class="small" text-anchor="end">'
                  f'{esc(trace.unit or "no unit")}</text>'
-                 f'<text x="{LEFT + 3}" y="{top + 11}" class="small">{hi:.3g}{esc(unit)}</text>'
-                 f'<text x="{LEFT + 3}" y="{top + panel - 3}" class="small">{lo:.3g}{esc(unit)}</text>')
+                 f'<text x="{LEFT - 4}" y="{top + 9}" class="small" text-anchor="end">{hi:.3g}</text>'
+                 f'<text x="{LEFT - 4}" y="{top + panel}" class="small" text-anchor="end">{lo:.3g}</text>')
     parts.append(axis.ticks(top + panel, panel) + _playhead(top, top + panel))
     parts.append(f'<text x="{WIDTH - RIGHT}" y="{height - 6}" class="tick" text-anchor="end">t (s since trial '
                  "start)</text>")
@@ -434,7 +454,7 @@ def evidence_plots_html(report: Report, start: float, end: float, onset: float |
         what = ("expectation" if trace.kind == "bound" else "region check")
         blocks.append(f"<figure class='trace'><figcaption><b>{esc(trace.label)}</b>"
                       f"{' in ' + esc(trace.unit) if trace.unit else ''} · {what} <code>{esc(trace.name)}</code> "
-                      f"({esc(trace.detector)}) · {esc(_bound_words(trace, indices))}; red dots: out of bounds"
+                      f"({esc(trace.detector)}) · {esc(_bound_words(trace, indices))}; red dots: where the check fails"
                       f"</figcaption>{trace_svg(trace, axis, onset)}</figure>")
     return "<h4>The signals against their bounds</h4>" + "".join(blocks)
 
@@ -787,7 +807,7 @@ figure.trace{width:100%;margin:6px 0}figure.trace figcaption{font-size:13px}
 .meta{color:#444;font-size:14px}.legend span{display:inline-block;margin-right:12px;font-size:13px}
 .legend i{display:inline-block;width:14px;height:10px;margin-right:4px;vertical-align:middle}
 .clock{font-size:13px;color:#444;background:#f3f3f3;padding:4px 8px;border-radius:4px;display:inline-block}
-video{max-width:100%;border:1px solid #ccc;border-radius:3px;background:#000}
+video{width:100%;max-width:640px;border:1px solid #ccc;border-radius:3px;background:#000}
 .filters{margin:8px 0}.filters input,.filters select{font-size:14px;padding:3px 6px;margin-right:8px}
 th.sortable{cursor:pointer;user-select:none}th.sortable:after{content:" ↕";color:#999}
 table.confusion{width:auto}table.confusion td{text-align:center}table.confusion td.diag{background:#e8f5f2}

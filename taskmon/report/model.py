@@ -110,6 +110,8 @@ class SignalTrace(ReportModel):
     unit: str = ""
     kind: Literal["bound", "band"] = Field(description="'bound': a limit from the task YAML; 'band': a nominal "
                                            "mean +- spread learned from nominal trials.")
+    when: str | None = Field(default=None, description="For a bound: when it must hold (the YAML's 'when': "
+                             "always, eventually, at_end).")
     times: list[float]
     values: list[float | None]
     lower: list[float | None] = Field(default_factory=list, description="Lowest acceptable value per sample.")

@@ -9,6 +9,7 @@ checked on this frame::
      "label": "wrench.fz",           # what was measured, as the operator reads it
      "value": 1.2, "unit": "N",      # the reading, in physical units
      "above": 3.0, "below": None,    # a bound from the task YAML (either, both or none)
+     "when": "always",               # for a bound: always (the default), eventually or at_end
      "mean": None, "spread": None,   # or a nominal band learned from nominal trials (mean +- spread)
      "box": [x0, y0, x1, y1], "size": [w, h]}  # optional: the region measured, in an image of that size
 
@@ -51,6 +52,7 @@ class _Series:
     label: str
     unit: str
     kind: str
+    when: str | None = None
     step: int = 1  # keep one frame in ``step``
     seen: int = 0
     times: list[float] = field(default_factory=list)
@@ -94,7 +96,7 @@ class _Series:
 
     def trace(self) -> SignalTrace:
         return SignalTrace(detector=self.detector, name=self.name, label=self.label, unit=self.unit,
-                           kind=self.kind, times=self.times, values=self.values, lower=self.lower,
+                           kind=self.kind, when=self.when, times=self.times, values=self.values, lower=self.lower,
                            upper=self.upper, mean=self.mean if self.kind == "band" else [],
                            boxes={str(k): v for k, v in self.boxes.items()}, image_size=self.size,
                            actions=self.actions, frames_per_sample=self.step)
@@ -122,8 +124,10 @@ class TraceRecorder:
             series = self._series.get(key)
             if series is None:
                 kind = "band" if item.get("mean") is not None else "bound"
+                when = item.get("when")
                 series = self._series[key] = _Series(detector, item["name"], str(item.get("label") or item["name"]),
-                                                     str(item.get("unit") or ""), kind)
+                                                     str(item.get("unit") or ""), kind,
+                                                     when if isinstance(when, str) else None)
             series.add(t, frame, item, action)
 
     def traces(self) -> list[SignalTrace]:
