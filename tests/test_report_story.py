@@ -219,3 +219,33 @@ def test_a_report_of_a_10s_320x240_trial_weighs_under_5_mb(tmp_path):
     sizes = {p.name: p.stat().st_size for p in tmp_path.iterdir()}
     assert set(sizes) == {"report.html", VIDEO_FILE}
     assert sum(sizes.values()) < 5 * 1024 * 1024, sizes
+
+
+@pytest.mark.real
+def test_a_real_robot_recording_renders_a_playable_light_report(real_fixtures, tmp_path):
+    """FINO-Net's failed put-in (a real Baxter head camera, 224x224, 10 fps): real key frames, every frame in
+    the WebM, and page plus video well under 5 MB per 10 s."""
+    import cv2
+
+    from taskmon.trial.layouts import load_trial
+
+    path = real_fixtures / "fino_net" / "put_in_f.gif"
+    if not path.exists():
+        pytest.skip(f"{path} not found")
+    tr = load_trial(path)
+    n = tr.n_frames
+    tr.actions = np.repeat([0, 1, 2, 3], [n // 4, n // 4, n // 4, n - 3 * (n // 4)])
+    t = task()
+    report = monitor_trial(t, [ExpectationDetector(t)], tr)
+    assert render(report, tr, tmp_path) == []
+    html = (tmp_path / "report.html").read_text()
+    assert html.count("data:image/jpeg;base64,") >= 8 and f'src="{VIDEO_FILE}"' in html
+    capture = cv2.VideoCapture(str(tmp_path / VIDEO_FILE))
+    count = 0
+    while capture.grab():
+        count += 1
+    capture.release()
+    assert count == n
+    seconds = float(tr.frame_times[-1] - tr.frame_times[0])
+    weight = sum(p.stat().st_size for p in tmp_path.iterdir())
+    assert weight * 10.0 / seconds < 5 * 1024 * 1024
