@@ -24,6 +24,7 @@ A trial that fails to load, monitor or write is reported and skipped
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import logging
 import shutil
 from collections.abc import Sequence
@@ -42,8 +43,9 @@ from taskmon.trial.layouts import find_trials, layout_of, load_trial
 from taskmon.trial.trial import Trial
 
 REPORT_FILE = "report.json"
-VIDEO_FILE = "annotated.webm"  # VP8 WebM: browsers play it inside report.html
-OLD_VIDEO_FILE = "annotated.mp4"  # what taskmon wrote before (mp4v, which browsers refuse)
+#: The annotated video beside report.json, in a format browsers play inside report.html: H.264 with PyAV
+#: (the ``report`` extra), VP8 WebM through OpenCV without it.
+VIDEO_FILE = "annotated.mp4" if importlib.util.find_spec("av") is not None else "annotated.webm"
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +102,8 @@ def render(report: Report, trial: Trial | None, folder: Path, html: bool = True,
         if write_video is not None:
             try:
                 write_video(report, trial, folder / VIDEO_FILE)
-                report.artifacts = [a for a in report.artifacts if a.path not in (VIDEO_FILE, OLD_VIDEO_FILE)]
+                report.artifacts = [a for a in report.artifacts
+                                    if a.path not in (VIDEO_FILE, "annotated.mp4", "annotated.webm")]
                 report.artifacts.append(Artifact(kind="video", path=VIDEO_FILE,
                                                  caption="annotated video (action, scores, verdict per frame)"))
             except Exception as exc:  # noqa: BLE001 - keep the JSON report whatever the renderer does

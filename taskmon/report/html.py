@@ -41,6 +41,7 @@ from taskmon.atomic import write_text
 from taskmon.common import NOMINAL, UNKNOWN_FAILURE, UNMONITORED
 from taskmon.report.model import ActionReport, Report, SignalTrace
 from taskmon.report.traces import deviating_region, region_boxes
+from taskmon.report.video import plays_in_browsers
 from taskmon.trial.trial import Trial
 
 #: Action band colours (colour-blind friendly, light enough for dark text).
@@ -810,7 +811,7 @@ figure.trace{width:100%;margin:6px 0}figure.trace figcaption{font-size:13px}
 video{width:100%;max-width:640px;border:1px solid #ccc;border-radius:3px;background:#000}
 .filters{margin:8px 0}.filters input,.filters select{font-size:14px;padding:3px 6px;margin-right:8px}
 th.sortable{cursor:pointer;user-select:none}th.sortable:after{content:" ↕";color:#999}
-table.confusion{width:auto}table.confusion td{text-align:center}table.confusion td.diag{background:#e8f5f2}
+td[data-v]{white-space:nowrap}table.confusion{width:auto}table.confusion td{text-align:center}table.confusion td.diag{background:#e8f5f2}
 """
 
 
@@ -894,10 +895,11 @@ SCRIPT = """
 """
 
 
-def video_html(report: Report, trial: Trial | None, t0: float) -> tuple[str, str]:
-    """(the video section, the clock JSON) when the report has an annotated WebM next to it."""
+def video_html(report: Report, trial: Trial | None, t0: float, base_dir: Path | None = None) -> tuple[str, str]:
+    """(the video section, the clock JSON) when the report has an annotated video browsers play next to it."""
     video = [a for a in report.artifacts if a.kind == "video"]
-    playable = [a for a in video if a.path.lower().endswith(".webm")]
+    playable = [a for a in video if plays_in_browsers(Path(a.path) if base_dir is None or Path(a.path).is_absolute()
+                                                      else base_dir / a.path)]
     clock = video_clock(report, trial)
     links = "".join(f'<p><a href="{esc(a.path)}">{esc(a.caption or "annotated video")}</a></p>'
                     for a in video if a not in playable)
@@ -913,15 +915,17 @@ def video_html(report: Report, trial: Trial | None, t0: float) -> tuple[str, str
     return section, json.dumps(clock, separators=(",", ":")).replace("</", "<\\/")
 
 
-def render_html(report: Report, trial: Trial | None = None, base_dir: Path | None = None) -> str:
-    """The report as one HTML document (string); ``base_dir`` resolves relative artifact paths."""
+def render_html(report: Report, trial: Trial | None = None, base_dir: Path | None = None,
+                page_dir: Path | None = None) -> str:
+    """The report as one HTML document (string); ``base_dir`` resolves relative artifact paths, ``page_dir``
+    (default ``base_dir``) is where the page will be, beside its video."""
     t0, t1 = _time_range(report, trial)
     axis = _Axis(t0, t1)
     colours = action_colours(report)
     legend = "".join(f'<span><i style="background:{c}"></i>{esc(n)}</span>' for n, c in colours.items())
     onset = f" at {_at(report.onset, t0)}" if report.onset is not None else ""
     where = f" during “{esc(report.failed_action)}”{onset}" if report.failed_action else ""
-    video, clock = video_html(report, trial, t0)
+    video, clock = video_html(report, trial, t0, page_dir or base_dir)
     confidence = _confidence(report.confidence, report.confidence_calibrated)
     body = f"""
 <h1>{esc(report.task)} · trial {esc(report.trial)}</h1>
@@ -963,7 +967,8 @@ def write_html(report: Report, trial: Trial | None, out_dir: str | Path, base_di
     """
     out = Path(out_dir)
     path = out / "report.html"
-    return write_text(path, render_html(report, trial, base_dir=Path(base_dir) if base_dir is not None else out))
+    return write_text(path, render_html(report, trial, base_dir=Path(base_dir) if base_dir is not None else out,
+                                        page_dir=out))
 
 
 # -- the index of many trials -------------------------------------------------------------------

@@ -9,10 +9,12 @@ has one frame per trial frame. The regions a detector measured (the
 ``box`` of its signal traces, :mod:`taskmon.report.traces`) are outlined,
 the one that deviates most after a failure's onset in red.
 
-Written as WebM (VP8 by default, VP9 on request) through OpenCV, so that
-browsers play it in the report page (``report.html`` embeds it with a
-``<video>`` element); an ``.mp4`` path still gets OpenCV's ``mp4v``, which
-desktop players read but browsers do not.
+Written in a format browsers play, so that ``report.html`` embeds it with a
+``<video>`` element: an ``.mp4`` path gets H.264 through PyAV (the
+``report`` extra: fast, a 10 s 320x240 video in well under 1 MB), a
+``.webm`` path VP8 (through PyAV, or OpenCV's FFmpeg without it, which has
+no bit-rate control: bigger and slower). Without PyAV an ``.mp4`` path gets
+OpenCV's ``mp4v``, which desktop players read and browsers refuse.
 """
 
 from __future__ import annotations
@@ -21,7 +23,9 @@ import contextlib
 import math
 import os
 from collections.abc import Iterator
+from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,8 +39,82 @@ from taskmon.trial.trial import Trial
 
 _BG = (40, 40, 40)
 #: fourcc per codec name; WebM for browsers, mp4v for an .mp4 path (desktop players).
-CODECS = {"vp8": "VP80", "vp9": "VP90", "mp4v": "mp4v"}
-DEFAULT_CODEC = "vp8"  # VP9 files are about 15 % smaller but take 5x longer to encode on a CPU
+#: codec name -> (PyAV encoder, OpenCV fourcc or None when OpenCV cannot write it, container suffix)
+CODECS = {"h264": ("libx264", None, ".mp4"), "vp8": ("libvpx", "VP80", ".webm"),
+          "vp9": ("libvpx-vp9", "VP90", ".webm"), "mp4v": (None, "mp4v", ".mp4")}
+H264_CRF = "26"  # x264 quality: the banner's small text stays sharp, a 10 s 320x240 video is well under 1 MB
+BITS_PER_PIXEL = 0.12  # VP8/VP9 through PyAV: target bit rate per pixel and frame
+
+
+def pyav_available(encoder: str = "libx264") -> bool:
+    """PyAV (the ``report`` extra) is installed and its FFmpeg has ``encoder``."""
+    try:
+        import av
+    except ImportError:
+        return False
+    try:
+        av.codec.Codec(encoder, "w")
+    except Exception:  # noqa: BLE001 - an FFmpeg build without the encoder
+        return False
+    return True
+
+
+def default_codec(suffix: str) -> str:
+    """H.264 through PyAV for .mp4 when installed (browsers play it), else OpenCV's mp4v; VP8 for .webm."""
+    if suffix.lower() == ".webm":
+        return "vp8"
+    return "h264" if pyav_available() else "mp4v"
+
+
+def video_file_name() -> str:
+    """The annotated video's file name beside report.json: a format browsers play, written fast."""
+    return "annotated.mp4" if pyav_available() else "annotated.webm"
+
+
+def plays_in_browsers(path: Path) -> bool:
+    """A WebM, or an mp4 holding H.264 (``avc1``), not OpenCV's mp4v which browsers refuse."""
+    if path.suffix.lower() == ".webm":
+        return True
+    if path.suffix.lower() != ".mp4":
+        return False
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return False
+    return b"avc1" in data[:65536] or b"avc1" in data[-65536:]
+
+
+class _PyAVWriter:
+    def __init__(self, path: Path, codec: str, fps: float, size: tuple[int, int]) -> None:
+        import av
+
+        self._av = av
+        self.container = av.open(str(path), "w", format="mp4" if CODECS[codec][2] == ".mp4" else "webm",
+                                 options={"movflags": "+faststart"} if codec == "h264" else {})
+        rate = Fraction(fps).limit_denominator(1001)
+        self.stream = self.container.add_stream(CODECS[codec][0], rate=rate)
+        self.stream.width, self.stream.height = size
+        self.stream.pix_fmt = "yuv420p"
+        if codec == "h264":
+            self.stream.options = {"preset": "veryfast", "crf": H264_CRF}
+        else:
+            self.stream.bit_rate = int(max(200_000, BITS_PER_PIXEL * size[0] * size[1] * fps))
+            self.stream.options = {"deadline": "realtime", "cpu-used": "8"}
+        self.count = 0
+
+    def write(self, bgr: np.ndarray) -> None:
+        frame = self._av.VideoFrame.from_ndarray(bgr, format="bgr24")
+        frame.pts = self.count
+        self.count += 1
+        for packet in self.stream.encode(frame):
+            self.container.mux(packet)
+
+    def release(self) -> None:
+        try:
+            for packet in self.stream.encode():
+                self.container.mux(packet)
+        finally:
+            self.container.close()
 
 
 def check_webm_written(path: Path, frames: int, shown_as: Path | None = None) -> None:
@@ -115,12 +193,16 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
 
     out = Path(out_path)
     webm = out.suffix.lower() == ".webm"
-    codec = codec or (DEFAULT_CODEC if webm else "mp4v")
+    codec = codec or default_codec(out.suffix)
     if codec not in CODECS:
         raise TrialError(f"{out}: unknown video codec {codec!r}, expected one of {', '.join(CODECS)}")
-    if webm == (codec == "mp4v"):
+    if CODECS[codec][2] != out.suffix.lower():
         raise TrialError(f"{out}: codec {codec!r} does not go in a {out.suffix or 'suffix-less'} file "
-                         f"(vp8 and vp9 in .webm, mp4v in .mp4)")
+                         f"(h264 and mp4v in .mp4, vp8 and vp9 in .webm)")
+    encoder, fourcc, _ = CODECS[codec]
+    use_pyav = encoder is not None and pyav_available(encoder)
+    if not use_pyav and fourcc is None:
+        raise TrialError(f"{out}: writing {codec} needs PyAV (pip install 'taskmon[report]'); or write a .webm")
     n = trial.n_frames
     if n == 0:
         raise TrialError(f"trial {trial.name!r} has no frames: nothing to annotate")
@@ -155,10 +237,14 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
     font = cv2.FONT_HERSHEY_SIMPLEX
 
     def draw(tmp: Path) -> None:
-        with _quiet_stderr():
-            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*CODECS[codec]), float(fps), (w, h))
-        if not writer.isOpened():
-            raise TrialError(f"{out}: OpenCV cannot write a {codec} video here (its FFmpeg lacks the encoder)")
+        writer: Any
+        if use_pyav:
+            writer = _PyAVWriter(tmp, codec, float(fps), (w, h))
+        else:
+            with _quiet_stderr():
+                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*fourcc), float(fps), (w, h))
+            if not writer.isOpened():
+                raise TrialError(f"{out}: OpenCV cannot write a {codec} video here (its FFmpeg lacks the encoder)")
         try:
             for i in range(n):
                 canvas = np.full((h, w, 3), _BG, dtype=np.uint8)
