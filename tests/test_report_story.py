@@ -88,8 +88,13 @@ def test_follow_on_alarms_fold_into_the_failure_and_runner_ups_say_why_not(repor
     # the lead's consequence_of says it explicitly, whatever the verdict
     place.verdict, place.consequence_of = "drop", "drop in carry"
     assert [(f.name, [c.name for c in cs]) for f, cs in stories(folded)] == [("carry", ["place"])]
-    place.consequence_of = None
-    assert len(stories(folded)) == 2  # a second named failure is a story of its own
+    place.consequence_of = None  # the same mode lasting into the next action: still one failure
+    assert [(f.name, [c.name for c in cs]) for f, cs in stories(folded)] == [("carry", ["place"])]
+    place.verdict = "slip"
+    assert len(stories(folded)) == 2  # another named failure is a story of its own
+    place.verdict = "drop"
+    folded.actions[-1:-1] = [folded.actions[1].model_copy(update={"start": 4.95, "end": 4.99})]  # nominal between
+    assert len(stories(folded)) == 2
 
 
 def test_confidence_says_whether_it_is_calibrated(reports):

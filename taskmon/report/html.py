@@ -581,17 +581,23 @@ def _confidence(value: float, calibrated: bool) -> str:
     return f"confidence {value:.0%} <span class='muted'>({how})</span>"
 
 
-def _is_consequence(later: ActionReport, failure: ActionReport, failures: Sequence[ActionReport]) -> bool:
-    """``later`` is folded into ``failure``: it says so (consequence_of), or it is an unnamed alarm after it."""
+def _is_consequence(later: ActionReport, failure: ActionReport, failures: Sequence[ActionReport],
+                    actions: Sequence[ActionReport]) -> bool:
+    """``later`` is folded into ``failure``: it says so (consequence_of), it is an unnamed alarm after it, or
+    the same failure mode lasting into the next actions."""
     if later is failure or later.start < failure.start:
         return False
     if later.consequence_of:
         return later.consequence_of == f"{failure.verdict} in {failure.name}"
-    if later.verdict != UNKNOWN_FAILURE:
-        return False
     before = [f for f in failures if f.start <= later.start and f.verdict != UNKNOWN_FAILURE and f is not later
               and not f.consequence_of]
-    return bool(before) and before[-1] is failure
+    if later.verdict == UNKNOWN_FAILURE:
+        return bool(before) and before[-1] is failure
+    # the same failure mode again in the actions right after (no nominal one between): one lasting failure
+    if later.verdict != failure.verdict:
+        return False
+    between = [a for a in actions if failure.start < a.start < later.start]
+    return all(a.verdict not in (NOMINAL, UNMONITORED) for a in between)
 
 
 def stories(report: Report) -> list[tuple[ActionReport, list[ActionReport]]]:
@@ -602,7 +608,7 @@ def stories(report: Report) -> list[tuple[ActionReport, list[ActionReport]]]:
     for failure in failures:
         if id(failure) in folded:
             continue
-        consequences = [a for a in failures if _is_consequence(a, failure, failures)]
+        consequences = [a for a in failures if _is_consequence(a, failure, failures, report.actions)]
         folded.update(id(a) for a in consequences)
         out.append((failure, consequences))
     return [(f, c) for f, c in out if id(f) not in folded]
