@@ -5,7 +5,8 @@
         --trial taskmon_demo/data/trial_0002
 
 Per trial: the median over ``--repeats`` of monitoring it (``monitor_trial``), of writing report.html and
-of writing the annotated video (VP8 WebM, the default, and VP9 for comparison), in the same process; the
+of writing the annotated video (H.264 through PyAV, the default, and VP9 / VP8 WebM for comparison), in the
+same process; the
 ratios render / monitor; and the bytes of the page and the video (the issue asks < 5 MB for a 10 s
 320x240 trial). Without ``--models`` the trials are simulated with a failure (fixed seeds) and monitored
 by the ``expectations`` detector only, which needs no fitting: the cheapest monitoring, so the ratio is
@@ -55,20 +56,23 @@ def measure(task, detectors, trial: Trial, repeats: int) -> dict[str, object]:  
                               "verdict": report.verdict, "monitor_s": round(monitor_s, 4)}
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        for codec in ("vp8", "vp9"):
-            path = folder / f"annotated_{codec}.webm"
+        for codec in ("h264", "vp9", "vp8"):
+            path = folder / f"annotated_{codec}{'.mp4' if codec == 'h264' else '.webm'}"
             seconds = median_seconds(lambda path=path, codec=codec: write_annotated_video(report, trial, path, codec=codec),
                                      repeats)
             out[f"video_{codec}_s"] = round(seconds, 4)
             out[f"video_{codec}_bytes"] = path.stat().st_size
-        (folder / "annotated.webm").write_bytes((folder / "annotated_vp8.webm").read_bytes())
-        report.artifacts.append(Artifact(kind="video", path="annotated.webm"))
+        (folder / "annotated.mp4").write_bytes((folder / "annotated_h264.mp4").read_bytes())
+        report.artifacts.append(Artifact(kind="video", path="annotated.mp4"))
         out["html_s"] = round(median_seconds(lambda: write_html(report, trial, folder), repeats), 4)
         out["html_bytes"] = (folder / "report.html").stat().st_size
-    out["report_bytes"] = out["html_bytes"] + out["video_vp8_bytes"]  # type: ignore[operator]
-    out["render_over_monitor"] = round((out["html_s"] + out["video_vp8_s"]) / monitor_s, 3)  # type: ignore[operator]
+    out["report_bytes"] = out["html_bytes"] + out["video_h264_bytes"]  # type: ignore[operator]
+    render_s = out["html_s"] + out["video_h264_s"]  # type: ignore[operator]
+    out["render_ms_per_frame"] = round(render_s / trial.n_frames * 1000.0, 3)
+    out["monitor_ms_per_frame"] = round(monitor_s / trial.n_frames * 1000.0, 3)
+    out["render_over_monitor"] = round(render_s / monitor_s, 3)
     out["html_over_monitor"] = round(out["html_s"] / monitor_s, 3)  # type: ignore[operator]
-    out["video_vp9_over_vp8"] = round(out["video_vp9_s"] / out["video_vp8_s"], 3)  # type: ignore[operator]
+    out["vp9_over_h264_s"] = round(out["video_vp9_s"] / out["video_h264_s"], 3)  # type: ignore[operator]
     per_10s = out["report_bytes"] * 10.0 / max(out["seconds"], 1e-9)  # type: ignore[operator]
     out["bytes_per_10s"] = int(per_10s)
     return out
