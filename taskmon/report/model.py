@@ -10,14 +10,16 @@ hint; score timelines and key frames back it up.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from taskmon.common import Level
+from taskmon.errors import ReportError
 
 REPORT_SCHEMA_VERSION = 1
-
 
 
 class ReportModel(BaseModel):
@@ -95,6 +97,33 @@ class ScoreTimeline(ReportModel):
     levels: list[Level] = Field(default_factory=list)
     frames_per_sample: int = Field(default=1, ge=1, description="Frames merged into each sample (maximum score, "
                                    "worst level) once a long run outgrew full resolution.")
+
+
+class SignalTrace(ReportModel):
+    """A physical signal a detector checked, frame by frame, against its bound or nominal band.
+
+    Filled from the ``traces`` key of the detectors' score details
+    (:mod:`taskmon.report.traces`); the report plots it with its unit.
+    """
+
+    detector: str
+    name: str = Field(description="The expectation or region check (what a failure-mode signature names).")
+    label: str = Field(description="What was measured (a signal such as 'wrench.fz', or a region statistic).")
+    unit: str = ""
+    kind: Literal["bound", "band"] = Field(description="'bound': a limit from the task YAML; 'band': a nominal "
+                                           "mean +- spread learned from nominal trials.")
+    when: str | None = Field(default=None, description="For a bound: when it must hold (the YAML's 'when': "
+                             "always, eventually, at_end).")
+    times: list[float]
+    values: list[float | None]
+    lower: list[float | None] = Field(default_factory=list, description="Lowest acceptable value per sample.")
+    upper: list[float | None] = Field(default_factory=list, description="Highest acceptable value per sample.")
+    mean: list[float | None] = Field(default_factory=list, description="Nominal mean per sample (bands).")
+    boxes: dict[str, list[float]] = Field(default_factory=dict, description="Frame -> region box [x0, y0, x1, y1] "
+                                          "measured on that frame, in an image of image_size.")
+    image_size: list[int] | None = None
+    actions: list[str] = Field(default_factory=list, description="Actions in which it was checked.")
+    frames_per_sample: int = Field(default=1, ge=1)
 
 
 class Segment(ReportModel):
@@ -183,3 +212,35 @@ class Report(ReportModel):
     timings: Timings = Field(default_factory=Timings)
     ground_truth: GroundTruth | None = None
     artifacts: list[Artifact] = Field(default_factory=list)
+    traces: list[SignalTrace] = Field(default_factory=list, description="Physical signals the detectors checked, "
+                                      "against their bounds or nominal bands, for the evidence plots.")
+
+
+def load_report(path: str | Path) -> Report:
+    """Read a saved ``report.json`` (or a folder holding one); a bad file is one :class:`ReportError` line."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "report.json"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ReportError(f"{path}: no such report file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ReportError(f"{path}: cannot read: {exc}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ReportError(f"{path}:{exc.lineno}:{exc.colno}: not JSON: {exc.msg}") from None
+    if not isinstance(data, dict):
+        raise ReportError(f"{path}: expected a JSON object (a taskmon report), got {type(data).__name__}")
+    version = data.get("schema_version")
+    if version != REPORT_SCHEMA_VERSION:
+        raise ReportError(f"{path}: schema_version: expected {REPORT_SCHEMA_VERSION} (a taskmon report), "
+                          f"got {version!r}")
+    try:
+        return Report.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or "(top level)"
+        more = f" (and {exc.error_count() - 1} more problems)" if exc.error_count() > 1 else ""
+        raise ReportError(f"{path}: {where}: {first.get('msg', 'invalid')}{more}") from None
