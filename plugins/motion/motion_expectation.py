@@ -53,15 +53,12 @@ from taskmon_plugins.motion.features import BodyFrame, FlowFrame, camera_flow
 
 from taskmon.detectors.config import DetectorConfig
 from taskmon.detectors.contract import (
-    DEFAULT_TARGET_FPR,
-    Calibration,
     Detector,
     FrameContext,
     ProgressCallback,
     Score,
     ScoreDetails,
-    Threshold,
-    replay,
+    TrialScores,
 )
 from taskmon.detectors.frames import replay_trial
 from taskmon.errors import ModelFileError
@@ -303,48 +300,46 @@ class MotionExpectationDetector(Detector):
             learned[key] = RegionStats(mean, std, count)
         return durations, learned
 
-    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = DEFAULT_TARGET_FPR) -> Calibration:
-        """Threshold from the calibration trials plus out-of-fold scores of the training trials.
+    def out_of_fold_scores(self, training_trials: Sequence[Trial], folds: int) -> list[TrialScores] | None:
+        """Out-of-fold scores of the trials ``fit`` saw, from the frame statistics it recorded.
 
         A handful of validation trials gives a threshold that swings with
         whichever trial happens to be in it (the 99th percentile of a few
         hundred frames). Right after ``fit`` the training trials' frame
         statistics are still at hand, so each of ``calibration_folds`` folds
         is scored by statistics learned without it: nominal scores of
-        executions the statistics have not seen, several times as many.
+        executions the statistics have not seen, several times as many, in
+        both calibration modes (the base class then sets the threshold).
         Needs twice as many training trials as folds; fewer would make the
         folds' statistics much noisier than the final ones.
         """
         training = self._training
         folds = int(self.config["calibration_folds"])
-        cross_validate = folds >= 2 and len(training) >= 2 * folds  # each fold still learns from most trials
-        # a training trial given for calibration too (no validation trials) is covered by its out-of-fold
-        # scores, which are the honest ones; replaying it in-sample would cost a second pass for nothing
-        seen = {id(t) for t, _ in training} if cross_validate else set()
-        values = [s.value for trial in nominal_trials if id(trial) not in seen
-                  for _, s in replay(self, trial) if isinstance(s, Score)]
-        if cross_validate:
-            kept = (self.durations, self.stats)
-            try:
-                for k in range(folds):
-                    self.durations, self.stats = self._learn([t for i, t in enumerate(training) if i % folds != k])
-                    for i in range(k, len(training), folds):
-                        values += self._replay_records(training[i][1])
-            finally:
-                self.durations, self.stats = kept
-                self.reset()
-        self.calibration = Calibration(default=Threshold.from_nominal(np.array(values), target_fpr),
-                                       target_fpr=target_fpr)
-        return self.calibration
+        if folds < 2 or len(training) < 2 * folds:  # each fold still learns from most trials
+            return None
+        out: list[TrialScores] = []
+        kept = (self.durations, self.stats)
+        try:
+            for k in range(folds):
+                self.durations, self.stats = self._learn([t for i, t in enumerate(training) if i % folds != k])
+                for i in range(k, len(training), folds):
+                    trial, records = training[i]
+                    out.append(TrialScores(trial, [start + elapsed for _, start, elapsed, _, _ in records],
+                                           [r[0] for r in records], self._replay_records(records),
+                                           out_of_fold=True))
+        finally:
+            self.durations, self.stats = kept
+            self.reset()
+        return out
 
     def _replay_records(self, records: Sequence[_Record]) -> list[float]:
+        """The raw score of every recorded frame (NaN where it has none)."""
         self.reset()
         out: list[float] = []
         for action_id, start_time, elapsed, name, stats in records:
             self._enter((action_id, start_time))
             score = self._score_stats(stats, action_id, name, elapsed)
-            if score is not None:
-                out.append(score.value)
+            out.append(float("nan") if score is None else score.value)
         return out
 
     # -- scoring ---------------------------------------------------------------------------

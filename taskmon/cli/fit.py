@@ -29,6 +29,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, metavar="MODELS_DIR", help="models dir to write")
     p.add_argument("--target-fpr", type=float, default=DEFAULT_TARGET_FPR,
                    help=f"false-positive rate on nominal frames the thresholds aim at (default {DEFAULT_TARGET_FPR:g})")
+    p.add_argument("--target-trial-fpr", type=float, default=None, metavar="RATE",
+                   help="trial-level calibration: at most this share of nominal calibration trials may raise an "
+                        "alarm anywhere, for every detector and the fused alarm (overrides the YAML's "
+                        "target_trial_fpr; default: as the YAML says, else the frame-quantile mode of --target-fpr)")
     p.add_argument("--detectors", default=None, metavar="A,B",
                    help="only these detectors (comma-separated instance names from the task YAML, or installed "
                         "detector plugins the YAML does not list, fitted with their default settings)")
@@ -44,21 +48,44 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
+def calibration_words(info: dict) -> str:
+    """One line on how a detector's threshold was chosen (mode, threshold, the trials it rests on)."""
+    if info.get("mode") != "trial":
+        return f"{info.get('mode', 'frame')} threshold {info.get('threshold', float('nan')):.4g}"
+    oof = f", {info['out_of_fold']} out of fold" if info.get("out_of_fold") else ""
+    return (f"trial threshold {info['threshold']:.4g} on {info['trials']} nominal trials{oof}: "
+            f"{info['alarmed']} alarm (target {info['target_trial_fpr']:g}, 95% upper bound "
+            f"{info['fpr_upper_95']:.2g}){'' if info.get('resolved') else ', target not resolved'}")
+
+
 def run(args: argparse.Namespace) -> int:
     task = load_task(args.task)
     require_valid_configs(task)  # every config problem at its line, before any long work
     if not 0.0 <= args.target_fpr < 1.0:
         raise TaskmonError(f"--target-fpr must be in [0, 1), got {args.target_fpr}")
+    if args.target_trial_fpr is not None and not 0.0 <= args.target_trial_fpr < 1.0:
+        raise TaskmonError(f"--target-trial-fpr must be in [0, 1), got {args.target_trial_fpr}")
     only = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else None
     task, detectors = detectors_for(task, only)
     result = fit_task(task, args.trials, args.out, detectors=detectors, target_fpr=args.target_fpr,
-                      action_predictor=args.action_predictor, progress=not args.quiet, fail_fast=args.fail_fast, force=args.force)
+                      action_predictor=args.action_predictor, progress=not args.quiet, fail_fast=args.fail_fast,
+                      force=args.force, target_trial_fpr=args.target_trial_fpr)
     n = len(result.detectors)
     data = result.data
     print(f"fitted {n} detector{'s' if n != 1 else ''} for task {task.task} on "
           f"{len(data.nominal_train)} nominal trials ({len(data.calibration)} for calibration): {result.models_path}")
     for name, s in result.statistics["detectors"].items():
-        print(f"  {name:<24} {s['type']:<20} fit {s['fit_s']:8.2f} s  calibrate {s['calibrate_s']:8.2f} s")
+        print(f"  {name:<24} {s['type']:<20} fit {s['fit_s']:8.2f} s  calibrate {s['calibrate_s']:8.2f} s"
+              f"  {calibration_words(s.get('calibration') or {})}")
+    fusion = result.statistics.get("fusion") or {}
+    if "level" in fusion:
+        print(f"  fused alarm: thresholds of {', '.join(fusion['scaled'])} scaled by {fusion['level']:.3g} so "
+              f"{fusion['alarmed']} of {fusion['trials']} nominal trials alarm (target {fusion['target_trial_fpr']:g}, "
+              f"95% upper bound {fusion['fpr_upper_95']:.2g})")
+    if "min_duration_s" in fusion:
+        learned = fusion["min_duration_s"]
+        print(f"  fusion.min_duration_s learned: {learned['min_duration_s']:.3f} s (longest nominal alarm "
+              f"{learned['longest_nominal_run_s']:.3f} s over {learned['trials']} trials)")
     if data.skipped:
         total = len(data.skipped) + len({id(t) for t in data.labelled_train + data.calibration})
         print(summary_line(data.skipped, total))

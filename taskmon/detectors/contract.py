@@ -15,6 +15,8 @@ book is not normal while idle.
 
 from __future__ import annotations
 
+import logging
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -31,6 +33,10 @@ from taskmon.detectors.score import (
     Score,
     ScoreDetails,
     Threshold,
+    TrialLevel,
+    fpr_upper_bound,
+    trial_level,
+    windowed_max,
 )
 from taskmon.errors import ConfigError, ModelFileError
 from taskmon.features.cache import FeatureCache
@@ -47,9 +53,12 @@ from taskmon.saved_models import (
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
 
-__all__ = ["CONFIG_FILE", "DEFAULT_TARGET_FPR", "FORMAT", "FORMAT_VERSION", "Calibration", "Detector",
+__all__ = ["CONFIG_FILE", "DEFAULT_CALIBRATION_FOLDS", "DEFAULT_TARGET_FPR", "TrialScores", "frame_calibration",
+           "resolve_trial_level", "trial_calibration", "trial_maxima", "FORMAT", "FORMAT_VERSION", "Calibration", "Detector",
            "DetectorScore", "FrameContext", "ProgressCallback", "Score", "ScoreDetails", "Threshold", "read_detector_meta",
            "read_tensors", "replay"]
+
+log = logging.getLogger(__name__)
 
 FORMAT = "taskmon-detector"
 FORMAT_VERSION = 1
@@ -57,6 +66,33 @@ CONFIG_FILE = "detector.json"
 
 
 ProgressCallback = Callable[[int, int], None]
+
+#: Folds of out-of-fold scoring of the training trials in trial-level calibration (a detector's config
+#: ``calibration_folds`` overrides it).
+DEFAULT_CALIBRATION_FOLDS = 5
+
+
+class TrialScores:
+    """One nominal trial's raw frame scores as calibration sees them: times, action ids, values (NaN: none)."""
+
+    __slots__ = ("action_ids", "name", "out_of_fold", "times", "trial_id", "values")
+
+    def __init__(self, trial: Trial, times: Sequence[float], action_ids: Sequence[int | None],
+                 values: Sequence[float], out_of_fold: bool = False) -> None:
+        self.name = trial.name
+        self.trial_id = id(trial)  # which Trial object it scored (a trial given twice is scored once)
+        self.times = np.asarray(times, dtype=np.float64)
+        self.action_ids = np.asarray([-1 if a is None else int(a) for a in action_ids], dtype=np.int64)
+        self.values = np.asarray(values, dtype=np.float64)
+        self.out_of_fold = out_of_fold
+
+    def normalised(self, calibration: Calibration, per_action: bool) -> np.ndarray:
+        """The frames' scores on the common scale (1 at the threshold)."""
+        out = np.full(len(self.values), np.nan)
+        for i, (a, v) in enumerate(zip(self.action_ids, self.values)):
+            if math.isfinite(v):
+                out[i] = calibration.for_action(int(a) if per_action and a >= 0 else None).normalise(float(v))
+        return out
 
 
 class Detector(LearnedState, ABC):
@@ -107,6 +143,8 @@ class Detector(LearnedState, ABC):
         #: a trial gives the action tracker these, so ``ActionState.progress`` is the same while fitting,
         #: calibrating and monitoring. Empty: progress from the YAML's duration bounds.
         self.expected_durations: dict[int, float] = {}
+        #: Raw scores of the nominal trials the last :meth:`calibrate` used (out of fold where it folded).
+        self.calibration_scores: list[TrialScores] = []
 
     # -- configuration ------------------------------------------------------------
     @classmethod
@@ -167,25 +205,83 @@ class Detector(LearnedState, ABC):
         return self.calibrated(self.score_frame(context), context.action.id)
 
     # -- calibration ------------------------------------------------------------------
-    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = DEFAULT_TARGET_FPR) -> Calibration:
-        """Thresholds at the (1 - target_fpr) quantile of nominal frame scores, per action."""
-        values: list[float] = []
-        by_action: dict[int, list[float]] = {}
-        for trial in nominal_trials:
-            for action_id, raw in replay(self, trial):
-                if raw is None:
-                    continue
-                value = raw.value if isinstance(raw, Score) else float(raw)
-                values.append(value)
-                if action_id is not None:
-                    by_action.setdefault(action_id, []).append(value)
-        calibration = Calibration(default=Threshold.from_nominal(np.array(values), target_fpr),
-                                  target_fpr=target_fpr)
-        if self.per_action_thresholds:
-            calibration.per_action = {a: Threshold.from_nominal(np.array(v), target_fpr)
-                                      for a, v in by_action.items() if len(v) >= 5}
+    def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = DEFAULT_TARGET_FPR, *,
+                  target_trial_fpr: float | None = None, training_trials: Sequence[Trial] = (),
+                  window_s: float | None = None) -> Calibration:
+        """Thresholds from nominal trials: a frame quantile, then optionally a trial-level false-alarm rate.
+
+        Frame mode (``target_trial_fpr`` None): the (1 - target_fpr)
+        quantile of nominal frame scores, per action. Trial mode: that
+        threshold is then scaled (:meth:`Threshold.scaled`, the same factor
+        for every action) so that at most ``target_trial_fpr`` of the nominal
+        trials reach it anywhere, on the maximum over each trial of the score
+        kept for ``window_s`` seconds (default ``fusion.min_duration_s``).
+        The trials are ``nominal_trials`` plus, in trial mode, the
+        ``training_trials`` scored out of fold (:meth:`out_of_fold_scores`).
+        Subclasses produce raw scores only; the scores of the trials used are
+        kept in :attr:`calibration_scores` for the fused calibration of
+        ``taskmon fit``.
+        """
+        folds = int(getattr(self.config, "calibration_folds", DEFAULT_CALIBRATION_FOLDS))
+        use_folds = target_trial_fpr is not None or hasattr(self.config, "calibration_folds")
+        scored: list[TrialScores] = []
+        covered: set[int] = set()
+        if use_folds:
+            oof = self.out_of_fold_scores(training_trials, folds)
+            if oof is not None:
+                scored.extend(oof)
+                covered = {s.trial_id for s in oof}
+        scored.extend(self.trial_scores(t) for t in nominal_trials if id(t) not in covered)
+        calibration = frame_calibration(scored, target_fpr, self.per_action_thresholds)
+        if target_trial_fpr is not None:
+            window = float(self.task.fusion.min_duration() if window_s is None else window_s)
+            calibration = trial_calibration(calibration, scored, target_trial_fpr, self.per_action_thresholds,
+                                            window, self.instance_name)
         self.calibration = calibration
+        self.calibration_scores = scored
         return calibration
+
+    def trial_scores(self, trial: Trial, out_of_fold: bool = False) -> TrialScores:
+        """This detector's raw scores of every frame of a recorded trial (:func:`replay_trial`)."""
+        times: list[float] = []
+        ids: list[int | None] = []
+        values: list[float] = []
+        frames = needs_frames([self])
+        for context in replay_trial(self.task, trial, features=self.features,
+                                    expected_durations=self.expected_durations, with_frames=frames,
+                                    on_start=self.reset):
+            raw = self.score_frame(context)
+            times.append(float(context.time))
+            ids.append(context.action.id)
+            values.append(float("nan") if raw is None else raw.value if isinstance(raw, Score) else float(raw))
+        return TrialScores(trial, times, ids, values, out_of_fold=out_of_fold)
+
+    def out_of_fold_scores(self, training_trials: Sequence[Trial], folds: int) -> list[TrialScores] | None:
+        """Scores of the training trials, each by a copy of this detector fitted without its fold; None: not done.
+
+        ``folds`` copies are fitted (each on the other folds' trials) and
+        score their held-out fold, so every training trial gets the score of
+        an execution the statistics have not seen. Needs twice as many
+        trials as folds (fewer would make each fold's statistics much noisier
+        than the final ones). A detector that learns nothing (no ``fit`` of
+        its own) scores them as they are; a detector that learns from
+        failures is not folded. Override for a cheaper way (the motion
+        expectation replays statistics it recorded while fitting).
+        """
+        trials = list(training_trials)
+        if not trials:
+            return None
+        if type(self).fit is Detector.fit:
+            return [self.trial_scores(t, out_of_fold=True) for t in trials]
+        if self.learns_from_failures or folds < 2 or len(trials) < 2 * folds:
+            return None
+        out: list[TrialScores] = []
+        for k in range(folds):
+            copy = type(self)(self.task, self.config.model_dump(), instance_name=self.instance_name)
+            copy.expected_durations = dict(self.expected_durations)
+            copy.fit([t for i, t in enumerate(trials) if i % folds != k])
+            out.extend(copy.trial_scores(trials[i], out_of_fold=True) for i in range(k, len(trials), folds))
+        return out
 
     # -- evaluation -----------------------------------------------------------------------
     def evaluate(self, trials: Sequence[Trial]) -> dict[str, Any]:
@@ -252,6 +348,70 @@ class Detector(LearnedState, ABC):
         except Exception as exc:  # noqa: BLE001 - the saved state (and the tensors it indexes) does not fit
             raise _model_file_error(folder / CONFIG_FILE, exc, also=folder / TENSOR_FILE) from None
         return detector
+
+
+def frame_calibration(scored: Sequence[TrialScores], target_fpr: float, per_action: bool) -> Calibration:
+    """Thresholds at the (1 - target_fpr) quantile of the nominal frame scores (per action, >= 5 frames)."""
+    values = np.concatenate([s.values for s in scored]) if scored else np.zeros(0)
+    ids = np.concatenate([s.action_ids for s in scored]) if scored else np.zeros(0, dtype=np.int64)
+    keep = np.isfinite(values)
+    values, ids = values[keep], ids[keep]
+    calibration = Calibration(default=Threshold.from_nominal(values, target_fpr), target_fpr=target_fpr)
+    if per_action:
+        calibration.per_action = {int(a): Threshold.from_nominal(values[ids == a], target_fpr)
+                                  for a in np.unique(ids) if a >= 0 and int(np.sum(ids == a)) >= 5}
+    return calibration
+
+
+def trial_maxima(scored: Sequence[TrialScores], calibration: Calibration, per_action: bool,
+                 window_s: float) -> np.ndarray:
+    """Per nominal trial, the highest normalised level an alarm of ``window_s`` reaches (:func:`windowed_max`)."""
+    return np.array([windowed_max(s.times, s.normalised(calibration, per_action), s.action_ids, window_s)
+                     for s in scored])
+
+
+def resolve_trial_level(maxima: np.ndarray, target_trial_fpr: float, window_s: float, what: str,
+                        out_of_fold: int = 0, allowed: int | None = None) -> TrialLevel:
+    """The level that meets ``target_trial_fpr`` on these trial maxima, with its uncertainty and warning.
+
+    A maximum of -inf (a trial too short for the window) counts as a quiet trial; NaN (no opinion) is left out.
+    """
+    finite = np.asarray(maxima, dtype=np.float64)
+    n = int(np.sum(np.isfinite(finite) | np.isneginf(finite)))
+    if allowed is None:
+        allowed = int(math.floor(float(target_trial_fpr) * n + 1e-9))
+    # a quiet trial sits at the bottom of the ordering, below every finite maximum
+    floor = float(np.min(finite[np.isfinite(finite)])) - 1.0 if np.isfinite(finite).any() else 0.0
+    level, allowed, resolved = trial_level(np.where(np.isneginf(finite), floor, finite), target_trial_fpr, allowed)
+    level = max(level, 1e-6)
+    alarmed = int(np.sum(finite[np.isfinite(finite)] >= level))
+    warning = None
+    if n == 0:
+        warning = f"{what}: no nominal trial gave a score; the threshold is left at its frame quantile"
+    elif not resolved:
+        needed = math.ceil(1.0 / target_trial_fpr) if target_trial_fpr > 0 else None
+        warning = (f"{what}: a trial false-alarm rate of {target_trial_fpr:g} cannot be resolved with {n} nominal "
+                   f"calibration trials" + (f" ({needed} or more are needed)" if needed else "")
+                   + f"; the threshold is above the largest nominal maximum, which a new nominal trial exceeds "
+                     f"with probability about {1.0 / (n + 1):.2g} (95% upper bound {fpr_upper_bound(0, n):.2g})")
+    return TrialLevel(target_trial_fpr=float(target_trial_fpr), trials=n, level=float(level),
+                      allowed_alarms=allowed, alarmed=alarmed, resolved=resolved,
+                      fpr_upper_95=round(fpr_upper_bound(alarmed, n), 4) if n else 1.0,
+                      out_of_fold=out_of_fold, window_s=float(window_s), warning=warning)
+
+
+def trial_calibration(calibration: Calibration, scored: Sequence[TrialScores], target_trial_fpr: float,
+                      per_action: bool, window_s: float, what: str) -> Calibration:
+    """The frame calibration scaled so that at most ``target_trial_fpr`` of the scored trials alarm."""
+    if not 0.0 <= target_trial_fpr < 1.0:
+        raise ConfigError(f"{what}: target_trial_fpr must be in [0, 1), got {target_trial_fpr}")
+    maxima = trial_maxima(scored, calibration, per_action, window_s)
+    level = resolve_trial_level(maxima, target_trial_fpr, window_s, what, sum(s.out_of_fold for s in scored))
+    if level.warning:
+        log.warning(level.warning)
+    out = calibration.scaled(level.level) if level.trials else calibration
+    out.mode, out.trial = "trial", level
+    return out
 
 
 def _model_file_error(path: Path, exc: Exception, also: Path | None = None) -> ModelFileError:

@@ -5,6 +5,12 @@ own units); its :class:`Calibration` holds a :class:`Threshold` per action
 (and a default) that maps raw values affinely so that the median nominal
 score is 0 and the threshold is 1. :class:`DetectorScore` is the calibrated
 score the monitor, the fusion and the report see.
+
+Two calibration modes (docs/monitor.md): ``frame`` puts the threshold at a
+quantile of nominal frame scores; ``trial`` then scales it so that at most
+``target_trial_fpr`` of the nominal calibration trials would raise an alarm
+anywhere (:func:`trial_level`, on the maximum over each trial of the
+windowed score, :func:`windowed_max`).
 """
 
 from __future__ import annotations
@@ -18,6 +24,9 @@ import numpy as np
 
 #: False-positive rate on nominal frames that thresholds aim at unless told otherwise.
 DEFAULT_TARGET_FPR = 0.01
+
+#: How a threshold is chosen: a quantile of nominal frame scores, or a trial-level false-alarm rate.
+CALIBRATION_MODES = ("frame", "trial")
 
 #: Old dictionary keys of Score.details and the ScoreDetails field each one fills.
 _FIELD_OF_KEY = {"violations": "violations", "expectations": "violations", "expectation": "check",
@@ -171,27 +180,168 @@ class Threshold:
         return cls(threshold=threshold, scale=spread)
 
 
+    def scaled(self, level: float) -> Threshold:
+        """The threshold that alarms where this one's normalised score reaches ``level`` (> 0).
+
+        The new normalised score is the old one divided by ``level``, so the
+        nominal median stays at 0 and a common level for several detectors
+        commutes with their fusion (max, mean, k-th largest, weighted mean).
+        """
+        return Threshold(threshold=self.threshold + (level - 1.0) * self.scale, scale=self.scale * level)
+
+
+@dataclass
+class TrialLevel:
+    """How a trial-level threshold was chosen: what it rests on and how sure it is."""
+
+    target_trial_fpr: float
+    trials: int  # nominal trials the level rests on (calibration trials plus out-of-fold training trials)
+    level: float  # the frame-quantile normalised score the threshold was moved to (1: unchanged)
+    allowed_alarms: int  # calibration trials allowed to alarm: floor(target * trials)
+    alarmed: int  # calibration trials whose maximum reaches the chosen threshold
+    resolved: bool  # target * trials >= 1: the empirical quantile exists
+    fpr_upper_95: float  # one-sided 95 % upper bound on the trial false-alarm rate (Clopper-Pearson)
+    out_of_fold: int = 0  # of ``trials``, how many were scored out of fold
+    window_s: float = 0.0  # the persistence window the maxima were taken over (fusion.min_duration_s)
+    warning: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> TrialLevel:
+        return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
+
+
 @dataclass
 class Calibration:
-    """Thresholds of one detector: a default and optionally one per action id."""
+    """Thresholds of one detector: a default and optionally one per action id.
+
+    ``mode`` is ``frame`` (quantile of nominal frame scores) or ``trial``
+    (then ``trial`` says how the level was chosen). ``min_duration_s`` is a
+    persistence window learned by ``taskmon fit`` for ``fusion.min_duration_s:
+    learn`` (the same on every detector of a fit; None when not learned).
+    """
 
     default: Threshold
     per_action: dict[int, Threshold] = field(default_factory=dict)
     target_fpr: float = DEFAULT_TARGET_FPR
+    mode: str = "frame"
+    trial: TrialLevel | None = None
+    min_duration_s: float | None = None
+    #: Factor by which the fused calibration scaled this detector's normalised score (1: not at all).
+    fused_level: float = 1.0
 
     def for_action(self, action_id: int | None) -> Threshold:
         if action_id is not None and action_id in self.per_action:
             return self.per_action[action_id]
         return self.default
 
+    def scaled(self, level: float) -> Calibration:
+        """Every threshold moved to where the normalised score reaches ``level`` (:meth:`Threshold.scaled`)."""
+        return Calibration(default=self.default.scaled(level), target_fpr=self.target_fpr, mode=self.mode,
+                           per_action={a: t.scaled(level) for a, t in self.per_action.items()},
+                           trial=self.trial, min_duration_s=self.min_duration_s, fused_level=self.fused_level)
+
     def to_json(self) -> dict[str, Any]:
-        return {"default": asdict(self.default), "target_fpr": self.target_fpr,
-                "per_action": {str(k): asdict(v) for k, v in self.per_action.items()}}
+        out: dict[str, Any] = {"default": asdict(self.default), "target_fpr": self.target_fpr,
+                               "per_action": {str(k): asdict(v) for k, v in self.per_action.items()},
+                               "mode": self.mode}
+        if self.trial is not None:
+            out["trial"] = self.trial.to_json()
+        if self.min_duration_s is not None:
+            out["min_duration_s"] = self.min_duration_s
+        if self.fused_level != 1.0:
+            out["fused_level"] = self.fused_level
+        return out
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Calibration:
+        mode = str(data.get("mode", "frame"))
+        if mode not in CALIBRATION_MODES:
+            raise ValueError(f"unknown calibration mode {mode!r}")
+        min_duration = data.get("min_duration_s")
         return cls(default=Threshold(**data["default"]), target_fpr=float(data.get("target_fpr", DEFAULT_TARGET_FPR)),
-                   per_action={int(k): Threshold(**v) for k, v in data.get("per_action", {}).items()})
+                   per_action={int(k): Threshold(**v) for k, v in data.get("per_action", {}).items()},
+                   mode=mode, trial=TrialLevel.from_json(data["trial"]) if data.get("trial") else None,
+                   min_duration_s=None if min_duration is None else float(min_duration),
+                   fused_level=float(data.get("fused_level", 1.0)))
+
+
+def windowed_max(times: np.ndarray, values: np.ndarray, segments: np.ndarray | None = None,
+                 window_s: float = 0.0) -> float:
+    """The highest level an alarm of ``window_s`` seconds reaches in one trial (NaN: no opinion anywhere).
+
+    The value at a frame is the lowest score since ``window_s`` seconds
+    before it (the monitor confirms an alarm once its run has lasted
+    ``window_s``, :class:`taskmon.monitor.fusion.Persistence`); runs do not
+    cross a change of ``segments`` (the action, as the monitor keeps one
+    persistence per action). NaN frames are left out, as they neither
+    extend nor break a run. With ``window_s`` 0 it is the trial's maximum.
+    """
+    times = np.asarray(times, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    keep = np.isfinite(values)
+    if not keep.any():
+        return float("nan")
+    seg = np.zeros(len(values), dtype=np.int64) if segments is None else np.asarray(segments)
+    times, values, seg = times[keep], values[keep], seg[keep]
+    if window_s <= 0:
+        return float(values.max())
+    best = float("-inf")
+    starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
+    ends = np.r_[starts[1:], len(values)]
+    for a, b in zip(starts, ends):
+        t, v = times[a:b], values[a:b]
+        # first frame j with t_i - t_j + 1e-9 >= window: runs from j..i all qualify; the run must start at or before
+        # the latest such j, so the level frame i confirms is min(v[j_latest..i])
+        latest = np.searchsorted(t, t - window_s + 1e-9, side="right") - 1
+        for i in np.flatnonzero(latest >= 0):
+            best = max(best, float(v[latest[i]:i + 1].min()))
+    return best if math.isfinite(best) else float("-inf")
+
+
+def fpr_upper_bound(alarmed: int, trials: int, confidence: float = 0.95) -> float:
+    """One-sided Clopper-Pearson upper bound on a false-alarm rate seen as ``alarmed`` of ``trials``."""
+    if trials <= 0:
+        return 1.0
+    if alarmed >= trials:
+        return 1.0
+    from scipy.stats import beta
+
+    return float(beta.ppf(confidence, alarmed + 1, trials - alarmed))
+
+
+def trial_level(maxima: np.ndarray, target_trial_fpr: float, allowed: int | None = None) -> tuple[float, int, bool]:
+    """The level above which at most ``target_trial_fpr`` of the trials' maxima lie; (level, allowed, resolved).
+
+    With ``allowed = floor(target * n)`` trials allowed to alarm, the level
+    sits just above the (allowed + 1)-th largest maximum. When the target
+    cannot be resolved (``target * n < 1``), that is just above the largest
+    maximum, which a new nominal trial exceeds with probability about
+    1 / (n + 1); the level is then also at least a normal fit to the maxima
+    at the target quantile (mean + z sd), so that a tail the few trials did
+    not reach is extrapolated rather than ignored. ``allowed`` overrides
+    the number of trials allowed to alarm (some were used up elsewhere).
+    """
+    values = np.asarray(maxima, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if len(values) == 0:
+        return 1.0, 0, False
+    if allowed is None:
+        allowed = int(math.floor(float(target_trial_fpr) * len(values) + 1e-9))
+    resolved = allowed >= 1
+    ordered = np.sort(values)[::-1]
+    if allowed >= len(ordered):
+        return float(ordered[-1]) * (1 - 1e-9) - 1e-12, allowed, resolved
+    edge = float(ordered[allowed])
+    level = edge + max(abs(edge) * 1e-6, 1e-9)
+    if not resolved and len(values) >= 3 and target_trial_fpr > 0:
+        from statistics import NormalDist
+
+        z = NormalDist().inv_cdf(1.0 - float(target_trial_fpr))
+        level = max(level, float(values.mean() + z * values.std(ddof=1)))
+    return level, allowed, resolved
 
 
 @dataclass

@@ -65,11 +65,17 @@ class FusionConfig:
         specs = {spec.instance_name: spec for spec in task.detectors}
         weights: dict[str, float] = {name: spec.weight for name, spec in specs.items()}
         kinematic = {name for name, spec in specs.items() if spec.kinematic}
+        learned: list[float] = []
         for detector in detectors:
             name = getattr(detector, "instance_name", None) or getattr(detector, "name", "")
             if getattr(detector, "kinematic", False):
                 kinematic.add(name)
-        return cls(strategy=task.fusion.strategy, k=task.fusion.k, min_duration_s=task.fusion.min_duration_s,
+            window = getattr(getattr(detector, "calibration", None), "min_duration_s", None)
+            if isinstance(window, int | float):
+                learned.append(float(window))
+        # fusion.min_duration_s: learn -> the window `taskmon fit` stored in the detectors' calibrations
+        min_duration = task.fusion.min_duration(max(learned) if learned else None)
+        return cls(strategy=task.fusion.strategy, k=task.fusion.k, min_duration_s=min_duration,
                    weights=weights, kinematic=frozenset(kinematic))
 
 

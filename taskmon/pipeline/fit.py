@@ -23,6 +23,7 @@ trials, before any detector is fitted; every detector gets them
 
 from __future__ import annotations
 
+import inspect
 import logging
 import sys
 import time
@@ -129,23 +130,81 @@ class _ProgressBar:
         self.bar.close()
 
 
+def trial_targets(task: TaskModel, detectors: Sequence[Detector],
+                  target_trial_fpr: float | None = None) -> tuple[float | None, dict[str, float | None]]:
+    """The fused trial-level target and each detector's (``--target-trial-fpr`` over the YAML's).
+
+    A detector's ``target_trial_fpr`` in the YAML wins over ``fusion.target_trial_fpr``
+    for its own calibration; ``--target-trial-fpr`` sets both for every detector.
+    None: frame mode.
+    """
+    fused = target_trial_fpr if target_trial_fpr is not None else task.fusion.target_trial_fpr
+    specs = {spec.instance_name: spec for spec in task.detectors}
+    per: dict[str, float | None] = {}
+    for detector in detectors:
+        spec = specs.get(detector.instance_name)
+        own = spec.target_trial_fpr if spec is not None else None
+        per[detector.instance_name] = target_trial_fpr if target_trial_fpr is not None else \
+            (own if own is not None else fused)
+    return fused, per
+
+
 def fit_detectors(task: TaskModel, detectors: Sequence[Detector], data: FitData, target_fpr: float,
-                  progress: bool = True, warnings: list[str] | None = None) -> dict[str, Any]:
+                  progress: bool = True, warnings: list[str] | None = None,
+                  target_trial_fpr: float | None = None) -> dict[str, Any]:
     """Fit and calibrate each detector; returns per-detector statistics for models.json.
 
-    Warnings (too few nominal trials for a detector) are logged and, when
-    ``warnings`` is a list, appended to it.
+    Warnings (too few nominal trials for a detector, a trial-level target
+    the calibration trials cannot resolve) are logged and, when
+    ``warnings`` is a list, appended to it. ``target_trial_fpr`` overrides
+    the YAML's trial-level targets (:func:`trial_targets`).
     """
     stats: dict[str, Any] = {}
+    _, targets = trial_targets(task, detectors, target_trial_fpr)
     # one store for the whole run: a shared feature (flow, body, registration) is computed once per trial
     with shared_features():
         for detector in detectors:
-            stats[detector.instance_name] = _fit_one(detector, data, target_fpr, progress, warnings)
+            stats[detector.instance_name] = _fit_one(detector, data, target_fpr, progress, warnings,
+                                                     targets.get(detector.instance_name))
     return stats
 
 
+def calibrate_accepts_trial_target(detector: Detector) -> bool:
+    """The detector's ``calibrate`` is the base class's trial-capable one (or accepts its keywords)."""
+    try:
+        return "target_trial_fpr" in inspect.signature(detector.calibrate).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def _calibrate(detector: Detector, data: FitData, target_fpr: float, target_trial_fpr: float | None,
+               warnings: list[str] | None) -> dict[str, Any]:
+    """Calibrate one detector (trial mode where asked and possible); what models.json records of it."""
+    detector.calibration_scores = []
+    if calibrate_accepts_trial_target(detector):
+        training = [] if detector.learns_from_failures else data.nominal_train
+        detector.calibrate(data.calibration, target_fpr=target_fpr, target_trial_fpr=target_trial_fpr,
+                           training_trials=training, window_s=detector.task.fusion.min_duration())
+    else:
+        detector.calibrate(data.calibration, target_fpr=target_fpr)
+        if target_trial_fpr is not None:
+            message = (f"{detector.instance_name}: its {detector.name} plugin sets its own thresholds (fixed rules "
+                       f"or its own trial-level method); the trial-level target {target_trial_fpr:g} does not move "
+                       f"them, though its alarms count against the fused target")
+            log.info(message)
+    calibration = detector.calibration
+    info: dict[str, Any] = {"mode": calibration.mode if calibration else "none"}
+    if calibration is not None:
+        info["threshold"] = round(calibration.default.threshold, 6)
+        if calibration.trial is not None:
+            info.update({k: v for k, v in calibration.trial.to_json().items() if v is not None})
+            if calibration.trial.warning and warnings is not None:
+                warnings.append(calibration.trial.warning)
+    return info
+
+
 def _fit_one(detector: Detector, data: FitData, target_fpr: float, progress: bool,
-             warnings: list[str] | None) -> dict[str, Any]:
+             warnings: list[str] | None, target_trial_fpr: float | None = None) -> dict[str, Any]:
     """Fit and calibrate one detector; its statistics for models.json."""
     trials = data.labelled_train if detector.learns_from_failures else data.nominal_train
     if not detector.learns_from_failures and len(trials) < detector.recommended_nominal_trials:
@@ -163,7 +222,7 @@ def _fit_one(detector: Detector, data: FitData, target_fpr: float, progress: boo
         fit_s = time.perf_counter() - start
         bar.bar.set_description(f"calibrate {detector.instance_name}")
         start = time.perf_counter()
-        detector.calibrate(data.calibration, target_fpr=target_fpr)
+        calibration = _calibrate(detector, data, target_fpr, target_trial_fpr, warnings)
         calibrate_s = time.perf_counter() - start
     except TaskmonError:
         raise
@@ -177,11 +236,45 @@ def _fit_one(detector: Detector, data: FitData, target_fpr: float, progress: boo
               len(data.calibration))
     return {"type": detector.name, "version": detector.version, "trials": len(trials),
             "calibration_trials": len(data.calibration), "fit_s": round(fit_s, 3),
-            "calibrate_s": round(calibrate_s, 3)}
+            "calibrate_s": round(calibrate_s, 3), "calibration": calibration}
+
+
+def fuse_calibration(task: TaskModel, detectors: Sequence[Detector], data: FitData,
+                     target_trial_fpr: float | None, stats: dict[str, Any],
+                     warnings: list[str] | None = None) -> dict[str, Any]:
+    """After each detector calibrated itself: the fused alarm's trial-level target and a learned persistence.
+
+    With a fused trial-level target and more than one detector, their
+    thresholds are scaled together (:func:`taskmon.pipeline.calibration.calibrate_fusion`);
+    with ``fusion.min_duration_s: learn`` the window is learned from the
+    nominal alarm durations (:func:`~taskmon.pipeline.calibration.learn_min_duration`).
+    Returns models.json's ``fit.fusion`` (empty when neither applies).
+    """
+    from taskmon.pipeline.calibration import calibrate_fusion, learn_min_duration
+
+    fused_target, _ = trial_targets(task, detectors, target_trial_fpr)
+    seen: set[int] = set()
+    nominal = [t for t in [*data.nominal_train, *data.calibration] if not (id(t) in seen or seen.add(id(t)))]
+    summary: dict[str, Any] = {}
+    with shared_features():
+        if fused_target is not None and len(detectors) > 1:
+            summary.update(calibrate_fusion(task, detectors, nominal, fused_target, task.fusion.min_duration()))
+        if task.fusion.learn_min_duration:
+            summary["min_duration_s"] = learn_min_duration(task, detectors, nominal, fused_target)
+    for detector in detectors:
+        info = stats.get(detector.instance_name, {}).get("calibration")
+        if info is not None and detector.calibration is not None:
+            info["threshold"] = round(detector.calibration.default.threshold, 6)
+            if detector.calibration.fused_level != 1.0:
+                info["fused_level"] = detector.calibration.fused_level
+    if summary.get("warning") and warnings is not None:
+        warnings.append(summary["warning"])
+    return summary
 
 
 def fit_statistics(trials_dir: str | Path, data: FitData, target_fpr: float, stats: Mapping[str, Any],
-                   total_s: float) -> dict[str, Any]:
+                   total_s: float, target_trial_fpr: float | None = None,
+                   fusion: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The ``fit`` field of models.json (built here only)."""
     return {
         "trials_dir": str(trials_dir),
@@ -189,6 +282,8 @@ def fit_statistics(trials_dir: str | Path, data: FitData, target_fpr: float, sta
         "labelled_train_trials": len(data.labelled_train),
         "calibration_trials": len(data.calibration),
         "target_fpr": target_fpr,
+        "target_trial_fpr": target_trial_fpr,
+        "fusion": dict(fusion or {}),
         "seconds": {name: s["fit_s"] for name, s in stats.items()},
         "detectors": dict(stats),
         "total_s": round(total_s, 3),
@@ -230,7 +325,8 @@ def detectors_for(task: TaskModel, only: Sequence[str] | None = None) -> tuple[T
 def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
              detectors: Sequence[Detector] | None = None, target_fpr: float = DEFAULT_TARGET_FPR,
              action_predictor: str | None = None, progress: bool = True,
-             data: FitData | None = None, fail_fast: bool = False, force: bool = False) -> FitResult:
+             data: FitData | None = None, fail_fast: bool = False, force: bool = False,
+             target_trial_fpr: float | None = None) -> FitResult:
     """Fit and calibrate detectors on the trials of ``trials_dir`` and write the models folder ``out``.
 
     ``detectors``: built detectors to fit (default: every detector the task
@@ -243,9 +339,14 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
     A non-empty ``out`` is refused unless ``force`` (a models folder of an
     earlier fit is then replaced whole); a run into a folder another run is
     writing is refused (:func:`taskmon.atomic.output_lock`).
+    ``target_trial_fpr``: calibrate in trial mode at this target for every
+    detector and the fused alarm (overrides the YAML's ``target_trial_fpr``;
+    None: as the YAML says, frame mode where it says nothing).
     """
     if not 0.0 <= target_fpr < 1.0:
         raise TaskmonError(f"target_fpr must be in [0, 1), got {target_fpr}")
+    if target_trial_fpr is not None and not 0.0 <= target_trial_fpr < 1.0:
+        raise TaskmonError(f"target_trial_fpr must be in [0, 1), got {target_trial_fpr}")
     chosen = list(detectors) if detectors is not None else detectors_for(task)[1]
     if not chosen:
         raise PluginError(f"task {task.task!r}: no detectors to fit")
@@ -256,7 +357,8 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
     # the folder is built under a temporary name and renamed into place: a fit that fails or is killed
     # leaves the earlier models as they were, and --force leaves no stale file of them
     with output_lock(out, "taskmon fit"), atomic_folder(out, replace=True) as folder:
-        result = _fit_into(task, trials_dir, Path(folder), chosen, data, target_fpr, action_predictor, progress)
+        result = _fit_into(task, trials_dir, Path(folder), chosen, data, target_fpr, action_predictor, progress,
+                           target_trial_fpr)
     result.models_path = out / MODELS_FILE
     return result
 
@@ -276,7 +378,8 @@ def refuse_earlier_models(out: Path, force: bool) -> None:
 
 
 def _fit_into(task: TaskModel, trials_dir: str | Path, folder: Path, chosen: Sequence[Detector], data: FitData,
-              target_fpr: float, action_predictor: str | None, progress: bool) -> FitResult:
+              target_fpr: float, action_predictor: str | None, progress: bool,
+              target_trial_fpr: float | None = None) -> FitResult:
     notes = list(data.notes)
     warnings: list[str] = []
     for note in data.notes:
@@ -309,8 +412,11 @@ def _fit_into(task: TaskModel, trials_dir: str | Path, folder: Path, chosen: Seq
     log.debug("expected action durations (s): %s", durations)
     for detector in chosen:
         detector.expected_durations = dict(durations)
-    stats = fit_detectors(task, chosen, data, target_fpr, progress=progress, warnings=warnings)
-    statistics = fit_statistics(trials_dir, data, target_fpr, stats, time.perf_counter() - started)
+    stats = fit_detectors(task, chosen, data, target_fpr, progress=progress, warnings=warnings,
+                          target_trial_fpr=target_trial_fpr)
+    fusion = fuse_calibration(task, chosen, data, target_trial_fpr, stats, warnings)
+    statistics = fit_statistics(trials_dir, data, target_fpr, stats, time.perf_counter() - started,
+                                target_trial_fpr=trial_targets(task, chosen, target_trial_fpr)[0], fusion=fusion)
     path = write_models(folder, task, chosen, fit=statistics, action_predictor=predictor_entry,
                         expected_durations=durations)
     return FitResult(models_path=path, detectors=chosen, statistics=statistics, expected_durations=durations,

@@ -18,7 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 from taskmon.common import FusionStrategy
 
@@ -222,6 +222,12 @@ class DetectorSpec(Strict):
     kinematic: bool = Field(
         default=False, description="For binary_threshold fusion: an alarm of this detector forces score 1."
     )
+    target_trial_fpr: float | None = Field(
+        default=None, ge=0, lt=1,
+        description="Trial-level calibration of this detector alone: at most this share of nominal calibration "
+        "trials may raise an alarm anywhere (overrides fusion.target_trial_fpr for it; unset: fusion's, or the "
+        "frame-quantile mode).",
+    )
 
     @property
     def instance_name(self) -> str:
@@ -233,9 +239,34 @@ class Fusion(Strict):
 
     strategy: FusionStrategy = FusionStrategy.MAX
     k: int = Field(default=1, ge=1, description="For k_of_n: alarms needed.")
-    min_duration_s: float = Field(
-        default=0.0, ge=0, description="An alarm must persist this long before the action is called failed."
+    min_duration_s: float | Literal["learn"] = Field(
+        default=0.0,
+        description="An alarm must persist this long (seconds >= 0) before the action is called failed; 'learn': "
+        "`taskmon fit` sets it from how long alarms last on nominal calibration trials.",
     )
+    target_trial_fpr: float | None = Field(
+        default=None, ge=0, lt=1,
+        description="Trial-level calibration: thresholds are set so that at most this share of nominal "
+        "calibration trials raise a fused alarm anywhere (e.g. 0.01). Unset: each threshold is the "
+        "(1 - target_fpr) quantile of nominal frame scores (frame mode).",
+    )
+
+    @field_validator("min_duration_s")
+    @classmethod
+    def _non_negative(cls, value: float | str) -> float | str:
+        if not isinstance(value, str) and value < 0:
+            raise ValueError(f"must be >= 0 seconds or 'learn', got {value}")
+        return value
+
+    @property
+    def learn_min_duration(self) -> bool:
+        return self.min_duration_s == "learn"
+
+    def min_duration(self, learned: float | None = None) -> float:
+        """The persistence window in seconds (``learned`` when the YAML says 'learn'; 0 before it is learned)."""
+        if isinstance(self.min_duration_s, str):
+            return float(learned or 0.0)
+        return float(self.min_duration_s)
 
 
 class HumanAction(Strict):
