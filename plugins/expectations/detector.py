@@ -22,6 +22,12 @@ from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 from pydantic import Field
+from taskmon_plugins.expectations.learning import (
+    learn_bounds,
+    learned_expectations,
+    session_of,
+    trial_extremes,
+)
 from taskmon_plugins.expectations.rules import (
     ACTION_ORDER,
     DURATION_TOO_LONG,
@@ -41,6 +47,8 @@ from taskmon.detectors.contract import (
     ScoreDetails,
     Threshold,
 )
+from taskmon.detectors.frames import replay_trial
+from taskmon.errors import ModelFileError, TaskmonError
 from taskmon.observation import ActionState
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
@@ -84,7 +92,10 @@ class ExpectationDetector(Detector):
                                           check_order=self.config.check_order,
                                           check_durations=self.config.check_durations)
         self.calibration = self.fixed_calibration()
-        self.fitted = True
+        self.learned_bounds: dict[tuple[int, str], dict[str, float]] = {}
+        self.bound_report: list[dict[str, Any]] = []
+        # nothing to learn unless a bound says `learn`
+        self.fitted = not any(True for _ in learned_expectations(task))
 
     def needed_modalities(self) -> tuple[str, ...]:
         """Only the modalities the task's expectations read (the class lists all the plugin can read)."""
@@ -95,10 +106,65 @@ class ExpectationDetector(Detector):
         return Calibration(default=Threshold(threshold=1.0, scale=1.0), target_fpr=target_fpr)
 
     def fit(self, trials: Sequence[Trial], progress: ProgressCallback | None = None) -> None:
-        """Nothing to learn: the expectations are written in the task."""
-        if progress is not None:
+        """Measure the nominal trials against the signal bounds; place the ``learn`` ones.
+
+        Everything else is written in the task. The nominal trials are
+        replayed through the checker (with recording on) for each signal
+        expectation's nominal extreme (:mod:`taskmon_plugins.expectations.learning`):
+        a ``learn`` bound is placed beyond it, a written one is kept and its
+        nominal margin reported (:meth:`fit_summary`, saved with the model).
+        """
+        has_signals = any(a.expectations for a in self.task.actions)
+        self.learned_bounds, self.bound_report = {}, []
+        if has_signals and trials:
+            extremes = []
+            self.checker.set_bounds({})
+            for i, trial in enumerate(trials):
+                extremes.append((session_of(trial), trial_extremes(self.task, self._recorded(trial))))
+                if progress is not None:
+                    progress(i + 1, len(trials))
+            self.learned_bounds, self.bound_report = learn_bounds(self.task, extremes)
+            self.checker.set_bounds(self.learned_bounds)
+        elif progress is not None:
             progress(len(trials), len(trials))
+        unlearned = [e.name for e in learned_expectations(self.task)
+                     if not any(k[1] == e.name for k in self.learned_bounds)]
+        if unlearned:
+            raise TaskmonError(f"detector {self.instance_name!r}: no nominal trial gave a reading for "
+                               f"{', '.join(unlearned)} (bound: learn); its signal is missing from the trials")
         self.fitted = True
+
+    def _recorded(self, trial: Trial) -> dict[tuple[int, str], list[tuple[float, float, float]]]:
+        self.checker.record = {}
+        try:
+            for context in replay_trial(self.task, trial, expected_durations=self.expected_durations,
+                                        with_frames=False, on_start=self.reset):
+                self.score_frame(context)
+            return self.checker.record
+        finally:
+            self.checker.record = None
+            self.reset()
+
+    def fit_summary(self) -> dict[str, Any]:
+        """How close nominal trials came to each signal bound, and the bounds ``fit`` placed."""
+        return {"bounds": list(self.bound_report)} if self.bound_report else {}
+
+    def extra_state(self) -> dict[str, Any]:
+        if not self.learned_bounds and not self.bound_report:
+            return {}
+        return {"learned_bounds": [{"action": a, "expectation": n, **b} for (a, n), b in self.learned_bounds.items()],
+                "bounds": list(self.bound_report)}
+
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
+        self.learned_bounds = {(int(row["action"]), str(row["expectation"])):
+                               {k: float(row[k]) for k in ("above", "below") if k in row}
+                               for row in state.get("learned_bounds", [])}
+        self.bound_report = list(state.get("bounds", []))
+        missing = [e.name for e in learned_expectations(self.task)
+                   if not any(k[1] == e.name for k in self.learned_bounds)]
+        if missing and self.fitted:
+            raise ModelFileError(f"learned bounds for {', '.join(missing)} (bound: learn) are missing; refit")
+        self.checker.set_bounds(self.learned_bounds)
 
     def calibrate(self, nominal_trials: Sequence[Trial], target_fpr: float = DEFAULT_TARGET_FPR) -> Calibration:
         """Fixed thresholds: any violation is an alarm, whatever the nominal trials show."""

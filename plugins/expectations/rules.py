@@ -71,6 +71,13 @@ class Violation:
                 "bound": self.bound, "unit": self.unit, "sentence": self.sentence}
 
 
+def _unlearned(e: Expectation) -> Expectation:
+    """The expectation with a bound still to be learned left out (checks nothing on that side)."""
+    if not e.learns:
+        return e
+    return e.model_copy(update={k: None for k in ("above", "below") if getattr(e, k) == "learn"})
+
+
 def bound_margin(value: float, above: float | None, below: float | None) -> tuple[float, float | None]:
     """(margin, violated bound): margin >= 0 when the value lies within its bounds (inclusive)."""
     margins: list[tuple[float, float | None]] = []
@@ -124,8 +131,13 @@ class ExpectationChecker:
         self.task = task
         self.check_order = check_order
         self.check_durations = check_durations
+        # a bound still to be learned (``above: learn``) checks nothing until set_bounds places it
         self.rules: dict[int, list[_Rule]] = {
-            a.id: [_Rule(e, signal_reader(e.signal, joint_names)) for e in a.expectations] for a in task.actions}
+            a.id: [_Rule(_unlearned(e), signal_reader(e.signal, joint_names)) for e in a.expectations]
+            for a in task.actions}
+        #: While not None, every checked reading lands here: (action id, expectation) -> [(run start, elapsed,
+        #: value)] (how ``taskmon fit`` measures nominal trials against the bounds).
+        self.record: dict[tuple[int, str], list[tuple[float, float, float]]] | None = None
         self._tared = {r.reader.name: r.reader for rules in self.rules.values() for r in rules
                        if r.expectation.tare}
         self.reset()
@@ -134,6 +146,15 @@ class ExpectationChecker:
     def modalities(self) -> tuple[str, ...]:
         found = {r.reader.modality for rules in self.rules.values() for r in rules}
         return tuple(sorted(found))
+
+    def set_bounds(self, bounds: dict[tuple[int, str], dict[str, float]]) -> None:
+        """Place learned bounds: (action id, expectation name) -> {"above": x} and/or {"below": y}."""
+        for action_id, rules in self.rules.items():
+            for rule in rules:
+                placed = bounds.get((action_id, rule.expectation.name))
+                if placed:
+                    rule.expectation = rule.expectation.model_copy(
+                        update={k: float(v) for k, v in placed.items() if k in ("above", "below")})
 
     def reset(self) -> None:
         self._run: _Run | None = None
@@ -215,6 +236,8 @@ class ExpectationChecker:
         finite = math.isfinite(value)
         if finite:
             run.last_value[e.name] = value
+            if self.record is not None:
+                self.record.setdefault((run.action.id, e.name), []).append((run.start_time, elapsed, value))
         if e.when == "always":
             if not finite:
                 return []

@@ -81,6 +81,8 @@ def task_predicates(task: Any, configured: Sequence[Mapping[str, Any]] | None) -
     seen: dict[tuple[Any, ...], Predicate] = {}
     for action in task.actions:
         for e in action.expectations:
+            if e.learns:  # a bound `taskmon fit` places is no fixed predicate
+                continue
             key = (e.signal, e.above, e.below, e.tare)
             if key not in seen:
                 seen[key] = Predicate(e.name, e.signal, e.above, e.below, e.tare)
@@ -227,6 +229,8 @@ class PredicateChainDetector(Detector):
         for action in self.task.actions:
             own: dict[int, str] = {}
             for e in action.expectations:  # the action's own name for a shared predicate
+                if e.learns:
+                    continue
                 own.setdefault(index[(e.signal, e.above, e.below, e.tare)], e.name)
             if own:
                 out[action.id] = sorted(own)

@@ -50,6 +50,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def calibration_words(info: dict) -> str:
     """One line on how a detector's threshold was chosen (mode, threshold, the trials it rests on)."""
+    if info.get("mode") == "own":
+        return f"its own threshold {info.get('threshold', float('nan')):.4g} (fixed rule or the plugin's own method)"
     if info.get("mode") != "trial":
         return f"{info.get('mode', 'frame')} threshold {info.get('threshold', float('nan')):.4g}"
     oof = f", {info['out_of_fold']} out of fold" if info.get("out_of_fold") else ""

@@ -34,7 +34,9 @@ from taskmon.detectors.score import (
     ScoreDetails,
     Threshold,
     TrialLevel,
+    allowed_alarms,
     fpr_upper_bound,
+    needed_trials,
     trial_level,
     windowed_max,
 )
@@ -175,6 +177,10 @@ class Detector(LearnedState, ABC):
 
     def reset(self) -> None:
         """A new trial starts: forget per-trial state."""
+
+    def fit_summary(self) -> dict[str, Any]:
+        """What ``taskmon fit`` should report of this fit (models.json ``fit.detectors.<name>.summary``)."""
+        return {}
 
     # -- scoring --------------------------------------------------------------------
     @abstractmethod
@@ -371,7 +377,8 @@ def trial_maxima(scored: Sequence[TrialScores], calibration: Calibration, per_ac
 
 
 def resolve_trial_level(maxima: np.ndarray, target_trial_fpr: float, window_s: float, what: str,
-                        out_of_fold: int = 0, allowed: int | None = None) -> TrialLevel:
+                        out_of_fold: int = 0, allowed: int | None = None,
+                        resolved: bool | None = None) -> TrialLevel:
     """The level that meets ``target_trial_fpr`` on these trial maxima, with its uncertainty and warning.
 
     A maximum of -inf (a trial too short for the window) counts as a quiet trial; NaN (no opinion) is left out.
@@ -379,17 +386,18 @@ def resolve_trial_level(maxima: np.ndarray, target_trial_fpr: float, window_s: f
     finite = np.asarray(maxima, dtype=np.float64)
     n = int(np.sum(np.isfinite(finite) | np.isneginf(finite)))
     if allowed is None:
-        allowed = int(math.floor(float(target_trial_fpr) * n + 1e-9))
+        allowed, resolved = allowed_alarms(target_trial_fpr, n)
     # a quiet trial sits at the bottom of the ordering, below every finite maximum
     floor = float(np.min(finite[np.isfinite(finite)])) - 1.0 if np.isfinite(finite).any() else 0.0
-    level, allowed, resolved = trial_level(np.where(np.isneginf(finite), floor, finite), target_trial_fpr, allowed)
+    level, allowed, resolved = trial_level(np.where(np.isneginf(finite), floor, finite), target_trial_fpr, allowed,
+                                           resolved)
     level = max(level, 1e-6)
     alarmed = int(np.sum(finite[np.isfinite(finite)] >= level))
     warning = None
     if n == 0:
         warning = f"{what}: no nominal trial gave a score; the threshold is left at its frame quantile"
     elif not resolved:
-        needed = math.ceil(1.0 / target_trial_fpr) if target_trial_fpr > 0 else None
+        needed = needed_trials(target_trial_fpr)
         warning = (f"{what}: a trial false-alarm rate of {target_trial_fpr:g} cannot be resolved with {n} nominal "
                    f"calibration trials" + (f" ({needed} or more are needed)" if needed else "")
                    + f"; the threshold is above the largest nominal maximum, which a new nominal trial exceeds "

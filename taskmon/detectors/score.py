@@ -312,25 +312,49 @@ def fpr_upper_bound(alarmed: int, trials: int, confidence: float = 0.95) -> floa
     return float(beta.ppf(confidence, alarmed + 1, trials - alarmed))
 
 
-def trial_level(maxima: np.ndarray, target_trial_fpr: float, allowed: int | None = None) -> tuple[float, int, bool]:
+def allowed_alarms(target_trial_fpr: float, trials: int) -> tuple[int, bool]:
+    """How many of ``trials`` nominal calibration trials may alarm, and whether the target is resolved.
+
+    A threshold just above the (k + 1)-th largest of n nominal trial maxima
+    is exceeded by a new nominal trial with probability (k + 1) / (n + 1)
+    on average (the maxima are exchangeable), so k is the largest with
+    (k + 1) / (n + 1) <= target. The target is resolved when k >= 0, i.e.
+    with n >= 1 / target - 1 trials (99 for 1 %); with fewer, even the
+    largest maximum is too low a threshold on average.
+    """
+    k = int(math.floor(float(target_trial_fpr) * (trials + 1) + 1e-9)) - 1
+    return max(k, 0), k >= 0
+
+
+def needed_trials(target_trial_fpr: float) -> int | None:
+    """Nominal calibration trials needed to resolve a trial-level target (None: a target of 0 never is)."""
+    if target_trial_fpr <= 0:
+        return None
+    return max(int(math.ceil(1.0 / float(target_trial_fpr) - 1.0 - 1e-9)), 1)
+
+
+def trial_level(maxima: np.ndarray, target_trial_fpr: float, allowed: int | None = None,
+                resolved: bool | None = None) -> tuple[float, int, bool]:
     """The level above which at most ``target_trial_fpr`` of the trials' maxima lie; (level, allowed, resolved).
 
-    With ``allowed = floor(target * n)`` trials allowed to alarm, the level
-    sits just above the (allowed + 1)-th largest maximum. When the target
-    cannot be resolved (``target * n < 1``), that is just above the largest
-    maximum, which a new nominal trial exceeds with probability about
-    1 / (n + 1); the level is then also at least a normal fit to the maxima
-    at the target quantile (mean + z sd), so that a tail the few trials did
-    not reach is extrapolated rather than ignored. ``allowed`` overrides
-    the number of trials allowed to alarm (some were used up elsewhere).
+    With ``allowed`` trials allowed to alarm (:func:`allowed_alarms`), the
+    level sits just above the (allowed + 1)-th largest maximum. When the
+    target cannot be resolved (``n < 1 / target - 1``), that is just above
+    the largest maximum, which a new nominal trial exceeds with probability
+    about 1 / (n + 1); the level is then also at least a normal fit to the
+    maxima at the target quantile (mean + z sd), so that a tail the few
+    trials did not reach is extrapolated rather than ignored. ``allowed``
+    overrides the number of trials allowed to alarm (some were used up
+    elsewhere); the target then counts as resolved when it is >= 1.
     """
     values = np.asarray(maxima, dtype=np.float64)
     values = values[np.isfinite(values)]
     if len(values) == 0:
         return 1.0, 0, False
     if allowed is None:
-        allowed = int(math.floor(float(target_trial_fpr) * len(values) + 1e-9))
-    resolved = allowed >= 1
+        allowed, resolved = allowed_alarms(target_trial_fpr, len(values))
+    elif resolved is None:
+        resolved = allowed >= 1
     ordered = np.sort(values)[::-1]
     if allowed >= len(ordered):
         return float(ordered[-1]) * (1 - 1e-9) - 1e-12, allowed, resolved

@@ -20,7 +20,6 @@ but ``target`` of them quiet, plus one frame.
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,7 +28,13 @@ import numpy as np
 
 from taskmon.common import FusionStrategy
 from taskmon.detectors.contract import Detector, TrialScores, resolve_trial_level
-from taskmon.detectors.score import DEFAULT_TARGET_FPR, fpr_upper_bound, windowed_max
+from taskmon.detectors.score import (
+    DEFAULT_TARGET_FPR,
+    allowed_alarms,
+    fpr_upper_bound,
+    needed_trials,
+    windowed_max,
+)
 from taskmon.monitor.fusion import FusionConfig, fuse
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
@@ -129,25 +134,25 @@ def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Seq
     fixed_alarmed = [bool(np.any(v >= 1.0)) for v in scores.fused(detectors, config, fixed_names)] \
         if fixed_names else [False] * n
     fixed = int(sum(fixed_alarmed))
-    allowed = int(math.floor(target_trial_fpr * n + 1e-9))
+    allowed, resolved = allowed_alarms(target_trial_fpr, n)
     segments = [next(iter(row.values())) for row in scores.trials]
     maxima = np.array([windowed_max(s.times, v, s.action_ids, window_s)
                        for s, v, f in zip(segments, scores.fused(detectors, config, [d.instance_name for d in movable]),
                                           fixed_alarmed) if not f])
-    level = resolve_trial_level(maxima, target_trial_fpr, window_s, "fused alarm", allowed=max(allowed - fixed, 0))
+    level = resolve_trial_level(maxima, target_trial_fpr, window_s, "fused alarm", allowed=max(allowed - fixed, 0), resolved=resolved)
     for d in movable:
         d.calibration = d.calibration.scaled(level.level)  # type: ignore[union-attr]
         d.calibration.fused_level = round(d.calibration.fused_level * level.level, 6)
     summary.update({"level": round(level.level, 6), "trials": n, "allowed_alarms": allowed,
-                    "fixed_alarmed": fixed, "alarmed": level.alarmed + fixed, "resolved": allowed >= 1,
+                    "fixed_alarmed": fixed, "alarmed": level.alarmed + fixed, "resolved": resolved,
                     "fpr_upper_95": round(fpr_upper_bound(level.alarmed + fixed, n), 4),
                     "scaled": [d.instance_name for d in movable], "fixed": fixed_names})
     if fixed > allowed:
         summary["warning"] = (f"fused alarm: detectors with fixed thresholds ({', '.join(fixed_names)}) alone "
                               f"flag {fixed} of {n} nominal calibration trials, more than the target "
                               f"{target_trial_fpr:g} allows ({allowed})")
-    elif allowed < 1:
-        needed = math.ceil(1 / target_trial_fpr) if target_trial_fpr > 0 else "more"
+    elif not resolved:
+        needed = needed_trials(target_trial_fpr) or "more"
         summary["warning"] = (f"fused alarm: a trial false-alarm rate of {target_trial_fpr:g} cannot be resolved "
                               f"with {n} nominal calibration trials ({needed} or more are needed); the "
                               f"thresholds sit above the largest nominal fused maximum")
@@ -178,7 +183,7 @@ def learn_min_duration(task: TaskModel, detectors: Sequence[Detector], trials: S
         if len(first.times) > 1:
             frame_s.append(float(np.median(np.diff(first.times))))
     period = float(np.median(frame_s)) if frame_s else 0.0
-    allowed = int(math.floor(target * len(runs) + 1e-9))
+    allowed, resolved = allowed_alarms(target, len(runs))
     ordered = sorted(runs, reverse=True)
     base = ordered[min(allowed, len(ordered) - 1)] if ordered else 0.0
     window = round(base + period, 4) if base > 0 else 0.0
@@ -187,7 +192,7 @@ def learn_min_duration(task: TaskModel, detectors: Sequence[Detector], trials: S
             d.calibration.min_duration_s = window
     summary = {"min_duration_s": window, "trials": len(runs),
                "longest_nominal_run_s": round(max(runs, default=0.0), 4), "frame_s": round(period, 4),
-               "allowed_alarms": allowed, "resolved": allowed >= 1}
+               "allowed_alarms": allowed, "resolved": resolved}
     log.info("fusion.min_duration_s learned: %.3f s from %d nominal trials (longest nominal alarm %.3f s)",
              window, len(runs), summary["longest_nominal_run_s"])
     return summary

@@ -193,7 +193,8 @@ def _calibrate(detector: Detector, data: FitData, target_fpr: float, target_tria
                        f"them, though its alarms count against the fused target")
             log.info(message)
     calibration = detector.calibration
-    info: dict[str, Any] = {"mode": calibration.mode if calibration else "none"}
+    own = not detector.calibration_scores  # the plugin set its thresholds itself (rules, its own method)
+    info: dict[str, Any] = {"mode": "own" if own else calibration.mode if calibration else "none"}
     if calibration is not None:
         info["threshold"] = round(calibration.default.threshold, 6)
         if calibration.trial is not None:
@@ -236,7 +237,8 @@ def _fit_one(detector: Detector, data: FitData, target_fpr: float, progress: boo
               len(data.calibration))
     return {"type": detector.name, "version": detector.version, "trials": len(trials),
             "calibration_trials": len(data.calibration), "fit_s": round(fit_s, 3),
-            "calibrate_s": round(calibrate_s, 3), "calibration": calibration}
+            "calibrate_s": round(calibrate_s, 3), "calibration": calibration,
+            **({"summary": summary} if (summary := detector.fit_summary()) else {})}
 
 
 def fuse_calibration(task: TaskModel, detectors: Sequence[Detector], data: FitData,

@@ -144,8 +144,15 @@ class Expectation(Strict):
 
     name: str
     signal: Signal
-    above: float | None = None
-    below: float | None = None
+    above: float | Literal["learn"] | None = Field(
+        default=None, description="Lower bound; 'learn': `taskmon fit` places it below the nominal minimum.")
+    below: float | Literal["learn"] | None = Field(
+        default=None, description="Upper bound; 'learn': `taskmon fit` places it above the nominal maximum.")
+    margin: float = Field(
+        default=1.0, ge=0,
+        description="For a learned bound: how far beyond the nominal extreme it lies, in spreads of the "
+        "per-trial (and per-session) extremes.",
+    )
     when: Literal["always", "eventually", "at_end"] = "always"
     within_s: float | None = Field(default=None, gt=0)
     after_s: float = Field(default=0.0, ge=0, description="Ignore this many seconds after the action starts.")
@@ -155,11 +162,16 @@ class Expectation(Strict):
     )
     description: str | None = None
 
+    @property
+    def learns(self) -> bool:
+        """A bound of this expectation is placed by ``taskmon fit`` (``above: learn`` or ``below: learn``)."""
+        return self.above == "learn" or self.below == "learn"
+
     @model_validator(mode="after")
     def _bounds(self) -> Expectation:
         if self.above is None and self.below is None:
             raise ValueError("an expectation needs 'above', 'below' or both")
-        if self.above is not None and self.below is not None and self.above >= self.below:
+        if isinstance(self.above, float | int) and isinstance(self.below, float | int) and self.above >= self.below:
             raise ValueError(f"'above' ({self.above}) must be smaller than 'below' ({self.below})")
         if self.when == "eventually" and self.within_s is None:
             raise ValueError("when: eventually needs 'within_s' (seconds from the action start)")
