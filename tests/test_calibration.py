@@ -229,3 +229,41 @@ def test_longest_run_stays_inside_one_action() -> None:
     values = np.array([0, 1, 1, 1, 0, 1, 1, 1, 1, 0], dtype=float)
     assert longest_run(times, values, np.zeros(10)) == pytest.approx(0.3, abs=1e-5)
     assert longest_run(times, values, np.array([0] * 7 + [1] * 3)) == pytest.approx(0.2, abs=1e-5)
+
+
+# -- expectation bounds learned from nominal trials ---------------------------------------------------------------
+def test_expectation_bound_learned_from_nominal_trials_and_margins_reported(tmp_path) -> None:
+    from taskmon_plugins.expectations import ExpectationDetector
+
+    actions = toy_task().model_dump(mode="json", exclude_none=True)["actions"]
+    actions[2]["expectations"] = [{"name": "weight_felt", "signal": "wrench.fz", "below": "learn", "above": -12.0},
+                                  {"name": "not_crushed", "signal": "wrench.fz", "tare": True, "below": 5.0}]
+    task = toy_task(actions=actions, detectors=[{"type": "expectations"}])
+    detector = ExpectationDetector(task)
+    assert not detector.fitted  # a bound to learn: it must be fitted first
+    detector.fit(nominal(0, 20))
+    rows = {(r["expectation"], r["side"]): r for r in detector.fit_summary()["bounds"]}
+    learned = rows[("weight_felt", "below")]
+    assert learned["learned"] and learned["trials"] == 20
+    # fz while carrying is -10 N with 0.2 N noise: the bound lies above the nominal maximum, by the spread floor
+    assert -10.0 < learned["nominal_extreme"] < learned["bound"] < -8.5
+    assert learned["nominal_margin"] == pytest.approx(learned["bound"] - learned["nominal_extreme"], abs=1e-5)
+    written = rows[("weight_felt", "above")]
+    assert not written["learned"] and written["bound"] == -12.0 and 1.0 < written["nominal_margin"] < 2.0
+    assert rows[("not_crushed", "below")]["nominal_margin"] > 10.0  # tared: fz - fz(start), about -10 N
+
+    def violated(trial) -> set[str]:
+        detector.reset()
+        names: set[str] = set()
+        from taskmon.detectors.frames import replay_trial
+
+        for context in replay_trial(task, trial, with_frames=False, on_start=detector.reset):
+            names.update(detector.score_frame(context).details.violations)
+        return names
+
+    assert all("weight_felt" not in violated(t) for t in nominal(300, 20))
+    assert "weight_felt" in violated(toy_trial("drop", seed=5, drop_at=45))
+    # saved and loaded with its learned bound
+    detector.save(tmp_path / "e")
+    loaded = ExpectationDetector.load(tmp_path / "e", task)
+    assert loaded.learned_bounds == detector.learned_bounds and loaded.fit_summary() == detector.fit_summary()

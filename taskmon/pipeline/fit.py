@@ -177,7 +177,7 @@ def calibrate_accepts_trial_target(detector: Detector) -> bool:
         return False
 
 
-def _calibrate(detector: Detector, data: FitData, target_fpr: float, target_trial_fpr: float | None,
+def calibrate_detector(detector: Detector, data: FitData, target_fpr: float, target_trial_fpr: float | None,
                warnings: list[str] | None) -> dict[str, Any]:
     """Calibrate one detector (trial mode where asked and possible); what models.json records of it."""
     detector.calibration_scores = []
@@ -223,7 +223,7 @@ def _fit_one(detector: Detector, data: FitData, target_fpr: float, progress: boo
         fit_s = time.perf_counter() - start
         bar.bar.set_description(f"calibrate {detector.instance_name}")
         start = time.perf_counter()
-        calibration = _calibrate(detector, data, target_fpr, target_trial_fpr, warnings)
+        calibration = calibrate_detector(detector, data, target_fpr, target_trial_fpr, warnings)
         calibrate_s = time.perf_counter() - start
     except TaskmonError:
         raise
