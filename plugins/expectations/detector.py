@@ -18,6 +18,7 @@ come from :meth:`action_ended` and :meth:`trial_ended`.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -52,6 +53,8 @@ from taskmon.errors import ModelFileError, TaskmonError
 from taskmon.observation import ActionState
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
+
+log = logging.getLogger(__name__)
 
 
 def violations_score(violations: list[Violation]) -> Score:
@@ -125,6 +128,9 @@ class ExpectationDetector(Detector):
                     progress(i + 1, len(trials))
             self.learned_bounds, self.bound_report = learn_bounds(self.task, extremes)
             self.checker.set_bounds(self.learned_bounds)
+            for row in self.bound_report:
+                if row.get("warning"):
+                    log.warning(f"{self.instance_name}: {row['warning']}")
         elif progress is not None:
             progress(len(trials), len(trials))
         unlearned = [e.name for e in learned_expectations(self.task)

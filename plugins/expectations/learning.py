@@ -36,6 +36,8 @@ from taskmon.trial.trial import Trial
 #: Smallest spread of a learned bound, as a share of the nominal extreme's magnitude.
 MIN_RELATIVE_SPREAD = 0.05
 MIN_SPREAD = 1e-3
+#: Nominal trials below which a learned bound's spread is a guess (the fit warns).
+MIN_TRIALS = 3
 
 Record = Mapping[tuple[int, str], list[tuple[float, float, float]]]
 
@@ -106,6 +108,10 @@ def learn_bounds(task: TaskModel, extremes: Sequence[tuple[str, Mapping[tuple[in
                     placed = extreme + sign * e.margin * spread
                     bounds.setdefault(key, {})[side] = placed
                     row.update({"spread": round(spread, 6), "margin_spreads": e.margin})
+                    if len(per_trial) < MIN_TRIALS:
+                        row["warning"] = (f"{e.name}: {side} learned from {len(per_trial)} nominal trial"
+                                          f"{'s' if len(per_trial) != 1 else ''}; the spread across trials is "
+                                          f"unknown, so the bound sits only the spread floor beyond them")
                     bound_value = placed
                 else:
                     bound_value = float(bound)
