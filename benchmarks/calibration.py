@@ -96,23 +96,25 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict:
     durations = expected_durations(task, data.nominal_train)
     result: dict = {"detectors": {}, "fused": {}, "window_s": window,
                     "nominal_train": len(data.nominal_train), "calibration_trials": len(data.calibration)}
-    frame_cal, trial_cal = {}, {}
-    seconds = {"frame": 0.0, "trial": 0.0}
+    modes = ["frame", *(f"trial@{t:g}" for t in args.target_trial_fpr)]
+    cals: dict[str, dict] = {m: {} for m in modes}
+    seconds = {m: 0.0 for m in modes}
     with shared_features():
         for d in detectors:
             d.expected_durations = dict(durations)
             start = time.perf_counter()
             d.fit(data.labelled_train if d.learns_from_failures else data.nominal_train)
             result["detectors"].setdefault(d.instance_name, {})["fit_s"] = round(time.perf_counter() - start, 2)
-            start = time.perf_counter()
-            calibrate_detector(d, data, args.target_fpr, None, None)
-            seconds["frame"] += time.perf_counter() - start
-            frame_cal[d.instance_name] = copy.deepcopy(d.calibration)
-            start = time.perf_counter()
-            info = calibrate_detector(d, data, args.target_fpr, args.target_trial_fpr, None)
-            seconds["trial"] += time.perf_counter() - start
-            trial_cal[d.instance_name] = copy.deepcopy(d.calibration)
-            result["detectors"][d.instance_name]["trial_calibration"] = info
+            trial_scores = None
+            for mode, target in zip(modes, [None, *args.target_trial_fpr]):
+                start = time.perf_counter()
+                info = calibrate_detector(d, data, args.target_fpr, target, None)
+                seconds[mode] += time.perf_counter() - start
+                cals[mode][d.instance_name] = copy.deepcopy(d.calibration)
+                if target is not None:
+                    result["detectors"][d.instance_name][f"calibration {mode}"] = info
+                    trial_scores = trial_scores or list(d.calibration_scores)
+            d.calibration_scores = trial_scores or d.calibration_scores
         test = [load_trial(p) for p in find_trials(data_dir, "test")]
         scores = []
         for trial in test:
@@ -125,8 +127,8 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict:
     label_all = np.concatenate(labels)
     for d in detectors:
         entry = result["detectors"][d.instance_name]
-        for mode, cals in (("frame", frame_cal), ("trial", trial_cal)):
-            flags = [alarms(row[d.instance_name], cals[d.instance_name], d.per_action_thresholds, window)
+        for mode in modes:
+            flags = [alarms(row[d.instance_name], cals[mode][d.instance_name], d.per_action_thresholds, window)
                      for row in scores]
             entry[mode] = rates(flags, failed)
         raw = np.concatenate([row[d.instance_name].values for row in scores])
@@ -142,11 +144,11 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict:
     for label, names in sets.items():
         chosen = [by_name[n] for n in names]
         entry: dict = {"detectors": names}
-        for mode in ("frame", "trial"):
+        for mode, target in zip(modes, [None, *args.target_trial_fpr]):
             for d in chosen:
-                d.calibration = copy.deepcopy((frame_cal if mode == "frame" else trial_cal)[d.instance_name])
-            if mode == "trial" and len(chosen) > 1:
-                entry["fused_calibration"] = calibrate_fusion(task, chosen, nominal, args.target_trial_fpr, window)
+                d.calibration = copy.deepcopy(cals[mode][d.instance_name])
+            if target is not None and len(chosen) > 1:
+                entry[f"fused_calibration {mode}"] = calibrate_fusion(task, chosen, nominal, target, window)
             flags, fused = [], []
             for row in scores:
                 flag, values = fused_alarm(row, chosen, window)
@@ -157,7 +159,8 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict:
                                                                                    nan=-np.inf)), 4)
         result["fused"][label] = entry
     result["calibrate_s"] = {k: round(v, 2) for k, v in seconds.items()}
-    result["calibrate_s"]["trial_over_frame"] = round(seconds["trial"] / max(seconds["frame"], 1e-9), 2)
+    result["calibrate_s"]["trial_over_frame"] = round(seconds[modes[1]] / max(seconds["frame"], 1e-9), 2)
+    result["modes"] = modes
     return result
 
 
@@ -169,16 +172,16 @@ def table(results: dict) -> list[str]:
 
     for task, res in results.items():
         for name, entry in res["detectors"].items():
-            for mode in ("frame", "trial"):
+            for mode in res["modes"]:
                 lines.append(f"| {task} | {name} | {mode} | {cell(entry[mode])} | {entry[mode]['recall']} | "
                              f"({entry['frame_auc_roc']}) |")
         for name, entry in res["fused"].items():
-            for mode in ("frame", "trial"):
+            for mode in res["modes"]:
                 r = entry[mode]
                 lines.append(f"| {task} | fused {name} | {mode} | {cell(r)} | {r['recall']} | {r['frame_auc_roc']} |")
         c = res["calibrate_s"]
-        lines.append(f"| {task} | calibrate seconds | frame {c['frame']} / trial {c['trial']} | ratio "
-                     f"{c['trial_over_frame']} | | |")
+        lines.append(f"| {task} | calibrate seconds | {', '.join(f'{m} {c[m]}' for m in res['modes'])} | "
+                     f"ratio {c['trial_over_frame']} | | |")
     return lines
 
 
@@ -191,7 +194,8 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=7301, help="fresh seeds: not the ones in tests/")
     parser.add_argument("--size", default="160x120")
     parser.add_argument("--target-fpr", type=float, default=0.01, help="frame mode's frame false-positive rate")
-    parser.add_argument("--target-trial-fpr", type=float, default=0.01)
+    parser.add_argument("--target-trial-fpr", type=float, nargs="+", default=[0.01],
+                        help="one or more trial-level targets (each calibrated in the same run)")
     parser.add_argument("--residuals", action="store_true", help="also measure the thesis residuals")
     parser.add_argument("--residual-names", nargs="*", default=list(RESIDUALS))
     parser.add_argument("--quick", action="store_true",
