@@ -302,14 +302,33 @@ def windowed_max(times: np.ndarray, values: np.ndarray, segments: np.ndarray | N
 
 
 def fpr_upper_bound(alarmed: int, trials: int, confidence: float = 0.95) -> float:
-    """One-sided Clopper-Pearson upper bound on a false-alarm rate seen as ``alarmed`` of ``trials``."""
-    if trials <= 0:
-        return 1.0
-    if alarmed >= trials:
-        return 1.0
-    from scipy.stats import beta
+    """One-sided Clopper-Pearson upper bound on a false-alarm rate seen as ``alarmed`` of ``trials``.
 
-    return float(beta.ppf(confidence, alarmed + 1, trials - alarmed))
+    The rate p at which seeing ``alarmed`` or fewer alarms has probability
+    1 - confidence (bisection on the binomial distribution function).
+    """
+    if trials <= 0 or alarmed >= trials:
+        return 1.0
+    alpha = 1.0 - float(confidence)
+
+    def cdf(p: float) -> float:
+        if p <= 0.0:
+            return 1.0
+        if p >= 1.0:
+            return 0.0
+        logs = [math.lgamma(trials + 1) - math.lgamma(i + 1) - math.lgamma(trials - i + 1)
+                + i * math.log(p) + (trials - i) * math.log1p(-p) for i in range(alarmed + 1)]
+        top = max(logs)
+        return math.exp(top) * sum(math.exp(v - top) for v in logs)
+
+    low, high = 0.0, 1.0
+    for _ in range(80):
+        mid = 0.5 * (low + high)
+        if cdf(mid) > alpha:
+            low = mid
+        else:
+            high = mid
+    return high
 
 
 def allowed_alarms(target_trial_fpr: float, trials: int) -> tuple[int, bool]:
