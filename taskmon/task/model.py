@@ -18,7 +18,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Tag, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    PrivateAttr,
+    Tag,
+    field_validator,
+    model_validator,
+)
 
 from taskmon.common import FusionStrategy
 
@@ -144,8 +153,15 @@ class Expectation(Strict):
 
     name: str
     signal: Signal
-    above: float | None = None
-    below: float | None = None
+    above: float | Literal["learn"] | None = Field(
+        default=None, description="Lower bound; 'learn': `taskmon fit` places it below the nominal minimum.")
+    below: float | Literal["learn"] | None = Field(
+        default=None, description="Upper bound; 'learn': `taskmon fit` places it above the nominal maximum.")
+    margin: float = Field(
+        default=1.0, ge=0,
+        description="For a learned bound: how far beyond the nominal extreme it lies, in spreads of the "
+        "per-trial (and per-session) extremes.",
+    )
     when: Literal["always", "eventually", "at_end"] = "always"
     within_s: float | None = Field(default=None, gt=0)
     after_s: float = Field(default=0.0, ge=0, description="Ignore this many seconds after the action starts.")
@@ -155,11 +171,16 @@ class Expectation(Strict):
     )
     description: str | None = None
 
+    @property
+    def learns(self) -> bool:
+        """A bound of this expectation is placed by ``taskmon fit`` (``above: learn`` or ``below: learn``)."""
+        return self.above == "learn" or self.below == "learn"
+
     @model_validator(mode="after")
     def _bounds(self) -> Expectation:
         if self.above is None and self.below is None:
             raise ValueError("an expectation needs 'above', 'below' or both")
-        if self.above is not None and self.below is not None and self.above >= self.below:
+        if isinstance(self.above, float | int) and isinstance(self.below, float | int) and self.above >= self.below:
             raise ValueError(f"'above' ({self.above}) must be smaller than 'below' ({self.below})")
         if self.when == "eventually" and self.within_s is None:
             raise ValueError("when: eventually needs 'within_s' (seconds from the action start)")
@@ -353,6 +374,12 @@ class DetectorSpec(Strict):
     kinematic: bool = Field(
         default=False, description="For binary_threshold fusion: an alarm of this detector forces score 1."
     )
+    target_trial_fpr: float | None = Field(
+        default=None, ge=0, lt=1,
+        description="Trial-level calibration of this detector alone: at most this share of nominal calibration "
+        "trials may raise an alarm anywhere (overrides fusion.target_trial_fpr for it; unset: fusion's, or the "
+        "frame-quantile mode).",
+    )
 
     @property
     def instance_name(self) -> str:
@@ -364,9 +391,34 @@ class Fusion(Strict):
 
     strategy: FusionStrategy = FusionStrategy.MAX
     k: int = Field(default=1, ge=1, description="For k_of_n: alarms needed.")
-    min_duration_s: float = Field(
-        default=0.0, ge=0, description="An alarm must persist this long before the action is called failed."
+    min_duration_s: float | Literal["learn"] = Field(
+        default=0.0,
+        description="An alarm must persist this long (seconds >= 0) before the action is called failed; 'learn': "
+        "`taskmon fit` sets it from how long alarms last on nominal calibration trials.",
     )
+    target_trial_fpr: float | None = Field(
+        default=None, ge=0, lt=1,
+        description="Trial-level calibration: thresholds are set so that at most this share of nominal "
+        "calibration trials raise a fused alarm anywhere (e.g. 0.01). Unset: each threshold is the "
+        "(1 - target_fpr) quantile of nominal frame scores (frame mode).",
+    )
+
+    @field_validator("min_duration_s")
+    @classmethod
+    def _non_negative(cls, value: float | str) -> float | str:
+        if not isinstance(value, str) and value < 0:
+            raise ValueError(f"must be >= 0 seconds or 'learn', got {value}")
+        return value
+
+    @property
+    def learn_min_duration(self) -> bool:
+        return self.min_duration_s == "learn"
+
+    def min_duration(self, learned: float | None = None) -> float:
+        """The persistence window in seconds (``learned`` when the YAML says 'learn'; 0 before it is learned)."""
+        if isinstance(self.min_duration_s, str):
+            return float(learned or 0.0)
+        return float(self.min_duration_s)
 
 
 class HumanAction(Strict):
