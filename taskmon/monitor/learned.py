@@ -172,7 +172,7 @@ class ConfidenceCalibration:
 
 def fit_confidence(raw: Sequence[float], right: Sequence[bool], prior_weight: float = 2.0) -> ConfidenceCalibration:
     """Platt scaling with a Gaussian prior at the identity (a=1, b=0): with few trials it stays near the raw value."""
-    if not raw:
+    if len(raw) == 0:
         return ConfidenceCalibration()
     r = np.clip(np.asarray(raw, float), 1e-4, 1 - 1e-4)
     z = np.log(r / (1 - r))

@@ -1,0 +1,168 @@
+"""Naming failures: lasting failures stay flagged, a learned identifier, calibrated confidence (issue 14)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from toy_monitoring import WeightDetector, toy_task, toy_trial
+
+from taskmon.monitor.fusion import Fired, action_verdict
+from taskmon.monitor.identification import CheckEvidence
+from taskmon.monitor.learned import (
+    ConfidenceCalibration,
+    Identification,
+    LearnedIdentifier,
+    evidence_features,
+    expected_calibration_error,
+    fit_confidence,
+    fit_identifier,
+)
+from taskmon.monitor.monitor import Monitor
+from taskmon.monitor.offline import monitor_trial
+from taskmon.observation import observations_from_trial
+from taskmon.task.model import TaskModel
+
+
+def fitted_weight(task):
+    detector = WeightDetector(task, instance_name="weight")
+    nominal = [toy_trial(f"n{i}", seed=i) for i in range(8)]
+    detector.fit(nominal)
+    detector.calibrate(nominal, target_fpr=0.0)
+    return detector
+
+
+def lasting_task(**mode_changes) -> TaskModel:
+    task = toy_task()
+    data = task.model_dump()
+    data["failure_modes"][0].update({"persists": True, **mode_changes})
+    return TaskModel.model_validate(data)
+
+
+def test_a_passing_failure_ends_with_its_action():
+    task = toy_task()  # drop does not declare persists
+    monitor = Monitor(task, [fitted_weight(task)])
+    verdicts = [monitor.step(o) for o in observations_from_trial(toy_trial("drop", seed=12, drop_at=45))]
+    report = monitor.finish()
+    assert report.actions[3].name == "place" and report.actions[3].verdict == "nominal"
+    assert max(v.fused for v in verdicts[60:]) < 1.0  # place looks nominal to the weight detector
+
+
+def test_a_lasting_failure_keeps_the_trial_failed_and_later_actions_are_its_consequence():
+    task = lasting_task()
+    monitor = Monitor(task, [fitted_weight(task)])
+    verdicts = [monitor.step(o) for o in observations_from_trial(toy_trial("drop", seed=12, drop_at=45))]
+    report = monitor.finish()
+    assert all(v.fused >= 1.0 and v.level == "error" for v in verdicts[45:])  # the world stays wrong
+    assert all(v.fused < 1.0 for v in verdicts[:45])
+    carry, place = report.actions[2], report.actions[3]
+    assert carry.verdict == "drop" and carry.consequence_of is None and carry.identified_by == "symbolic"
+    assert place.verdict == "drop" and place.consequence_of == "drop in carry"
+    assert place.identified_by == "consequence" and "Consequence of drop during 'carry'" in place.explanation
+    assert report.verdict == "drop" and report.failed_action == "carry" and report.onset == pytest.approx(4.5)
+    assert "'place' ran in its consequence" in report.summary
+
+
+def test_a_recovery_action_repairs_a_lasting_failure():
+    task = lasting_task(repaired_by=["place"])
+    monitor = Monitor(task, [fitted_weight(task)])
+    verdicts = [monitor.step(o) for o in observations_from_trial(toy_trial("drop", seed=12, drop_at=45))]
+    report = monitor.finish()
+    assert all(v.fused >= 1.0 for v in verdicts[45:60])
+    assert max(v.fused for v in verdicts[60:]) < 1.0 and report.actions[3].verdict == "nominal"
+
+
+def test_repaired_by_names_must_be_actions():
+    from taskmon.errors import TaskModelError
+    from taskmon.task.loading import parse_task
+
+    text = toy_task().model_dump_json()
+    import json
+
+    import yaml
+
+    data = json.loads(text)
+    data["failure_modes"][0]["repaired_by"] = ["pick_again"]
+    with pytest.raises(TaskModelError, match=r"repaired_by.*unknown action 'pick_again'"):
+        parse_task(yaml.safe_dump(data), "toy.yaml")
+
+
+def two_lookalike_modes() -> TaskModel:
+    """Two modes in 'carry' that list the same detector: the task model alone cannot tell them apart."""
+    task = toy_task()
+    data = task.model_dump()
+    data["failure_modes"] = [
+        {"name": "drop", "class_id": 1, "actions": ["carry"], "description": "the book fell",
+         "signatures": ["weight"]},
+        {"name": "slip", "class_id": 2, "actions": ["carry"], "description": "the book slid in the gripper",
+         "signatures": ["weight"]},
+    ]
+    return TaskModel.model_validate(data)
+
+
+def fired(check: str, frames: int = 10) -> Fired:
+    return Fired("weight", 4.5, 3.0, None, (check,), (f"{check} deviated",), (CheckEvidence(check, 4.5, frames, 3.0),))
+
+
+def test_the_learned_identifier_tells_apart_what_the_task_model_cannot():
+    task = two_lookalike_modes()
+    # labelled failures: drops show as a force jump, slips as a torque change (checks the YAML does not list)
+    samples = []
+    for mode, check in [("drop", "force_jump"), ("slip", "torque_change")] * 6:
+        verdict = action_verdict(task, "carry", 3.0, 6.0, failed=True, onset=4.5, peak_fused=3.0,
+                                 fired=[fired(check)])
+        assert verdict.verdict == "drop"  # symbolic: a tie, the first mode listed wins
+        samples.append((dict(verdict.features), mode))
+    identifier = fit_identifier(samples)
+    assert identifier is not None and identifier.examples == {"drop": 6, "slip": 6}
+    for check, truth in [("force_jump", "drop"), ("torque_change", "slip")]:
+        verdict = action_verdict(task, "carry", 3.0, 6.0, failed=True, onset=4.5, peak_fused=3.0,
+                                 fired=[fired(check)], identifier=identifier)
+        assert verdict.verdict == truth and verdict.identified_by == "learned"
+        assert verdict.symbolic == "drop"
+    # saved and loaded, it decides the same
+    again = Identification.from_json(Identification(identifier=identifier).to_json()).identifier
+    probs = again.probabilities(evidence_features([fired("torque_change")], {}, [], "carry"), ["drop", "slip"])
+    assert probs["slip"] > 0.8
+
+
+def test_a_mode_without_examples_keeps_the_symbolic_ranking():
+    task = toy_task()  # drop (signature weight) and collision (signature bump) in carry
+    identifier = LearnedIdentifier(["collision", "other"], ["sig:weight"], np.array([[5.0, 0.0], [0.0, 0.0]]))
+    verdict = action_verdict(task, "carry", 3.0, 6.0, failed=True, onset=4.5, peak_fused=3.0,
+                             fired=[fired("weight")], identifier=identifier)
+    assert verdict.verdict == "drop" and verdict.identified_by == "signature"  # the model never saw a drop
+
+
+def test_fit_identifier_needs_two_labelled_modes():
+    assert fit_identifier([({"sig:a": 1.0}, "drop")] * 5) is None
+
+
+def test_confidence_calibration_matches_how_often_verdicts_were_right():
+    rng = np.random.default_rng(3)
+    raw = rng.uniform(0.7, 0.95, 400)  # overconfident: right only half the time
+    right = rng.random(400) < 0.5
+    calibration = fit_confidence(raw, right)
+    calibrated = [calibration(r) for r in raw]
+    assert abs(np.mean(calibrated) - 0.5) < 0.05
+    assert expected_calibration_error(calibrated, right) < expected_calibration_error(raw, right) / 3
+    assert calibration.trials == 400 and calibration.right == int(right.sum())
+
+
+def test_with_few_trials_the_calibration_stays_near_the_raw_confidence():
+    calibration = fit_confidence([0.8, 0.9], [True, True])
+    assert abs(calibration(0.8) - 0.8) < 0.1
+    assert ConfidenceCalibration()(0.73) == pytest.approx(0.73)
+
+
+def test_the_report_says_its_confidence_is_calibrated():
+    task = toy_task()
+    detector = fitted_weight(task)
+    plain = monitor_trial(task, [detector], toy_trial("drop", seed=12, drop_at=45))
+    assert not plain.confidence_calibrated
+    halve = Identification(confidence=ConfidenceCalibration(a=0.0, b=0.0))  # always 0.5
+    report = monitor_trial(task, [detector], toy_trial("drop", seed=12, drop_at=45), identification=halve)
+    assert report.confidence_calibrated and report.confidence == pytest.approx(0.5)
+    assert report.verdict == plain.verdict == "drop"
+    assert math.isfinite(plain.confidence)
