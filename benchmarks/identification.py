@@ -37,9 +37,10 @@ def taskmon(*args: str) -> None:
 
 def label_failures_for_fit(data: Path, share: float, seed: int) -> int:
     """Move ``share`` of the failed test trials (at least one per mode where possible) into val."""
+    marker = data.parent / "labelled_failures.json"  # split.json takes only train/val/test
+    if marker.exists():
+        return int(json.loads(marker.read_text())["moved"])
     split = json.loads((data / "split.json").read_text())
-    if split.get("labelled_failures_moved"):
-        return int(split["labelled_failures_moved"])
     rng = np.random.default_rng(seed)
     by_mode: dict[str, list[str]] = {}
     for name in split["test"]:
@@ -52,8 +53,8 @@ def label_failures_for_fit(data: Path, share: float, seed: int) -> int:
         moved += [names[i] for i in rng.permutation(len(names))[:k]]
     split["test"] = [n for n in split["test"] if n not in moved]
     split["val"] = sorted(split["val"] + moved)
-    split["labelled_failures_moved"] = len(moved)
     (data / "split.json").write_text(json.dumps(split, indent=1))
+    marker.write_text(json.dumps({"moved": len(moved), "trials": sorted(moved)}))
     return len(moved)
 
 
