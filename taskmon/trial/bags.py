@@ -1,5 +1,8 @@
 """Convert a ROS 1 or ROS 2 bag into a native trial, guided by a topic mapping YAML.
 
+The mapping format is :mod:`taskmon.trial.mapping`; the message conversions are
+:mod:`taskmon.trial.messages`, which the live node (:mod:`taskmon.ros2`) uses too.
+
 A bag knows topics and message types, not what a trial needs. The mapping
 says which topic and field give the camera images, the joint states, the
 wrench, the gripper and the current action; :func:`import_bag` reads the bag
@@ -38,18 +41,36 @@ Decisions worth knowing:
 
 from __future__ import annotations
 
-import dataclasses
-import re
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from taskmon.errors import MappingError, TaskmonError, TrialError
-from taskmon.task.loading import format_path, parse_positioned, read_yaml_text, yaml_limits
+from taskmon.trial.mapping import (  # noqa: F401  (re-exported: the mapping format lived here first)
+    FIELD_PATH,
+    ActionSource,
+    BagMapping,
+    GripperSource,
+    ImageSource,
+    JointSource,
+    Source,
+    WrenchSource,
+    bundled_mappings_dir,
+    load_mapping,
+    parse_mapping,
+    where,
+)
+from taskmon.trial.messages import (  # noqa: F401  (gripper_state re-exported)
+    FieldMissing,
+    JointMerger,
+    extractor,
+    gripper_state,
+    resolve,
+    stamp_of,
+)
 from taskmon.trial.trial import (
     GRIPPER,
     JOINT_EFFORTS,
@@ -63,159 +84,6 @@ from taskmon.trial.trial import (
     Trial,
     resample_latest,
 )
-
-FIELD_PATH = r"^[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?(\.[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?)*$"
-FieldPath = Field(pattern=FIELD_PATH, description="Dotted path inside the message, e.g. wrench_stamped.wrench "
-                  "or data[0].")
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class Source(_Strict):
-    """Where one signal comes from: a topic, a field path inside its messages, and its timestamps."""
-
-    topic: str = Field(min_length=1)
-    field: str | None = Field(default=None, pattern=FIELD_PATH,
-                              description="Path inside the message (omit for the whole message).")
-    stamp: str = Field(default="header", pattern=r"^(header|bag|" + FIELD_PATH[1:-1] + ")$",
-                       description="'header': nearest header.stamp on the field path; 'bag': receive time; "
-                       "or a field path to a time.")
-
-
-class ImageSource(Source):
-    """sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8, mono16) or sensor_msgs/CompressedImage."""
-
-
-class JointSource(Source):
-    """A sensor_msgs/JointState-like field: parallel arrays of names, positions, velocities, efforts."""
-
-    joints: list[str] | None = Field(default=None, min_length=1,
-                                     description="Joints to keep, in this order (default: every joint seen).")
-    name: str = Field(default="name", pattern=FIELD_PATH)
-    position: str = Field(default="position", pattern=FIELD_PATH)
-    velocity: str | None = Field(default="velocity", pattern=FIELD_PATH)
-    effort: str | None = Field(default="effort", pattern=FIELD_PATH)
-
-
-class WrenchSource(Source):
-    """A geometry_msgs/Wrench-like field: ``force`` and ``torque`` sub-fields with x, y, z."""
-
-    force: str = Field(default="force", pattern=FIELD_PATH)
-    torque: str = Field(default="torque", pattern=FIELD_PATH)
-
-
-class GripperSource(Source):
-    """The gripper state, from a joint of a JointState field or from a numeric field.
-
-    With ``thresholds: [closed_below, open_above]`` the raw value maps to the
-    native gripper state: +0.5 closed, 0 partially closed, -0.5 open (thesis
-    section 5.2). ``closed_when: above`` for grippers whose value grows as
-    they close. Without thresholds the value is taken as the state itself.
-    """
-
-    joint: str | None = Field(default=None, description="Joint name when the field is a JointState.")
-    thresholds: tuple[float, float] | None = None
-    closed_when: Literal["below", "above"] = "below"
-
-
-class ActionSource(Source):
-    """The current action id (the task YAML's action ids), e.g. /tag_multimodal field tag."""
-
-    field: str = Field(pattern=FIELD_PATH)
-
-
-class BagMapping(_Strict):
-    """Which topics and fields of a bag make up a trial."""
-
-    schema_version: Literal[1] = 1
-    description: str | None = None
-    task: str | None = Field(default=None, description="Task written to task_info.json (a bundled task name).")
-    robot: str | None = None
-    clock: Literal["images", "action", "joints", "wrench"] | None = Field(
-        default=None, description="Whose times become the frame times (default: images, else action, joints, "
-        "wrench).")
-    images: ImageSource | None = None
-    joints: JointSource | None = None
-    wrench: WrenchSource | None = None
-    gripper: GripperSource | None = None
-    action: ActionSource | None = None
-
-    def sections(self) -> dict[str, Source]:
-        return {name: getattr(self, name) for name in ("images", "joints", "wrench", "gripper", "action")
-                if getattr(self, name) is not None}
-
-    def clock_section(self) -> str:
-        if self.clock:
-            return self.clock
-        for name in ("images", "action", "joints", "wrench"):
-            if getattr(self, name) is not None:
-                return name
-        return "images"
-
-
-def _check_mapping(mapping: BagMapping) -> list[tuple[tuple[Any, ...], str]]:
-    found: list[tuple[tuple[Any, ...], str]] = []
-    if not mapping.sections():
-        found.append(((), "the mapping names no signal; give at least one of images, joints, wrench, gripper, "
-                      "action"))
-    elif getattr(mapping, mapping.clock_section()) is None or mapping.clock_section() == "gripper":
-        found.append((("clock",), f"clock {mapping.clock!r} names a section the mapping does not have"))
-    g = mapping.gripper
-    if g is not None and g.thresholds is not None and g.thresholds[0] > g.thresholds[1]:
-        found.append((("gripper", "thresholds"), f"closed_below ({g.thresholds[0]}) must not exceed open_above "
-                      f"({g.thresholds[1]})"))
-    j = mapping.joints
-    if j is not None and j.joints is not None and len(set(j.joints)) != len(j.joints):
-        found.append((("joints", "joints"), "joint names must be unique"))
-    return found
-
-
-def parse_mapping(text: str, file: str = "<string>", max_aliases: int | None = None,
-                  max_bytes: int | None = None) -> BagMapping:
-    """Parse a mapping YAML; :class:`MappingError` at ``file:line:col`` for every problem.
-
-    ``max_aliases`` / ``max_bytes``: see :func:`taskmon.task.loading.yaml_limits`.
-    """
-    mapping, locate = parse_positioned(text, file, BagMapping, MappingError, "bag mapping", _check_mapping,
-                                       yaml_limits(max_aliases, max_bytes))
-    mapping._file = file  # type: ignore[attr-defined]
-    mapping._locate = locate  # type: ignore[attr-defined]
-    return mapping
-
-
-def bundled_mappings_dir() -> Path:
-    import taskmon_tasks.bag_mappings
-
-    return Path(taskmon_tasks.bag_mappings.__file__).parent
-
-
-def load_mapping(path: str | Path, max_aliases: int | None = None, max_bytes: int | None = None) -> BagMapping:
-    """Load a mapping file, or a bundled one by name (``birl_baxter``); limits as for :func:`parse_mapping`."""
-    candidate = Path(path)
-    if not candidate.exists() and candidate.suffix not in (".yaml", ".yml") and "/" not in str(path):
-        bundled = bundled_mappings_dir() / f"{path}.yaml"
-        if bundled.exists():
-            candidate = bundled
-        else:
-            names = ", ".join(sorted(p.stem for p in bundled_mappings_dir().glob("*.yaml")))
-            raise MappingError(f"{path}: no such mapping file, and no bundled mapping of that name "
-                               f"(bundled: {names})")
-    limits = yaml_limits(max_aliases, max_bytes)
-    text = read_yaml_text(candidate, MappingError, limits, shown=str(path))
-    return parse_mapping(text, file=str(path), max_aliases=limits.max_aliases, max_bytes=limits.max_bytes)
-
-
-def _where(mapping: BagMapping, path: tuple[Any, ...]) -> str:
-    file = getattr(mapping, "_file", None)
-    locate = getattr(mapping, "_locate", None)
-    at = locate(path) if locate else None
-    prefix = file or "mapping"
-    if at:
-        prefix += f":{at[0]}:{at[1]}"
-    return f"{prefix}: {format_path(path)}"
-
 
 # -- reading bags -------------------------------------------------------------------------------
 
@@ -302,129 +170,6 @@ def open_bag(path: Path) -> _Bag:
     return _Bag(path, is_ros2, reader, _bag_types(reader.connections, is_ros2))
 
 
-# -- field paths --------------------------------------------------------------------------------
-
-_PART = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?")
-
-
-def _parts(path: str | None) -> list[tuple[str, int | None]]:
-    if not path:
-        return []
-    out = []
-    for part in path.split("."):
-        m = _PART.fullmatch(part)
-        assert m, part  # the mapping model's pattern guarantees it
-        out.append((m.group(1), int(m.group(2)) if m.group(2) is not None else None))
-    return out
-
-
-def _fields_of(obj: object) -> list[str]:
-    if dataclasses.is_dataclass(obj):
-        return [f.name for f in dataclasses.fields(obj) if not f.name.startswith("__")]
-    return []
-
-
-class _FieldMissing(Exception):
-    def __init__(self, message: str) -> None:
-        super().__init__(message)
-
-
-def _resolve(obj: object, path: str | None, msgtype: str) -> object:
-    """Follow a field path; a missing field raises _FieldMissing listing the fields that exist."""
-    done = ""
-    for name, index in _parts(path):
-        if not hasattr(obj, name) or name.startswith("__"):
-            kind = getattr(obj, "__msgtype__", type(obj).__name__)
-            fields = _fields_of(obj)
-            listed = ", ".join(fields) if fields else "none (it is a plain value)"
-            where = f"{msgtype}.{done} ({kind})" if done else msgtype
-            raise _FieldMissing(f"{where} has no field '{name}'; its fields are: {listed}")
-        obj = getattr(obj, name)
-        done += ("." if done else "") + name
-        if index is not None:
-            try:
-                obj = obj[index]  # type: ignore[index]
-            except (IndexError, TypeError, KeyError):
-                raise _FieldMissing(f"{msgtype}.{done} has no element [{index}]") from None
-            done += f"[{index}]"
-    return obj
-
-
-def _time_of(stamp: object) -> float | None:
-    sec = getattr(stamp, "sec", getattr(stamp, "secs", None))
-    nsec = getattr(stamp, "nanosec", getattr(stamp, "nsecs", None))
-    if sec is None or nsec is None:
-        return None
-    t = float(sec) + float(nsec) * 1e-9
-    return t if t > 0 else None
-
-
-def _stamp(msg: object, source: Source, bag_time: float, msgtype: str) -> float:
-    if source.stamp == "bag":
-        return bag_time
-    if source.stamp != "header":
-        t = _time_of(_resolve(msg, source.stamp, msgtype))
-        if t is None:
-            raise _FieldMissing(f"{msgtype}.{source.stamp} is not a time (needs sec and nanosec)")
-        return t
-    parts = source.field.split(".") if source.field else []
-    for n in range(len(parts), -1, -1):
-        try:
-            obj = _resolve(msg, ".".join(parts[:n]) or None, msgtype)
-        except _FieldMissing:
-            continue
-        header = getattr(obj, "header", None)
-        if header is not None:
-            t = _time_of(getattr(header, "stamp", None))
-            if t is not None:
-                return t
-    return bag_time
-
-
-# -- extracting signals ---------------------------------------------------------------------------
-
-
-def _number(value: object, what: str) -> float:
-    try:
-        return float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise _FieldMissing(f"{what} is not a number (got {type(value).__name__})") from None
-
-
-def _image(obj: object, msgtype: str) -> np.ndarray:
-    import cv2
-
-    data = np.frombuffer(bytes(getattr(obj, "data", b"")), dtype=np.uint8)
-    if hasattr(obj, "encoding"):
-        h, w, enc = int(obj.height), int(obj.width), str(obj.encoding).lower()  # type: ignore[attr-defined]
-        step = int(getattr(obj, "step", 0)) or None
-        channels = {"rgb8": 3, "bgr8": 3, "8uc3": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8uc1": 1,
-                    "mono16": 2, "16uc1": 2}.get(enc)
-        if channels is None:
-            raise _FieldMissing(f"{msgtype}: image encoding '{enc}' is not supported (rgb8, bgr8, rgba8, bgra8, "
-                                f"mono8, mono16)")
-        row = step or w * channels
-        if len(data) < h * row or row < w * channels:
-            raise _FieldMissing(f"{msgtype}: image data has {len(data)} bytes, expected {h} rows of {row}")
-        rows = data[: h * row].reshape(h, row)[:, : w * channels]
-        if channels == 2:
-            mono = rows.view(np.uint16 if not getattr(obj, "is_bigendian", 0) else ">u2").reshape(h, w)
-            return np.repeat((mono >> 8).astype(np.uint8)[:, :, None], 3, axis=2)
-        img = rows.reshape(h, w, channels)
-        if channels == 1:
-            return np.repeat(img, 3, axis=2)
-        if enc.startswith("bgr") or enc == "8uc3":
-            img = img[:, :, 2::-1] if channels == 4 else img[:, :, ::-1]
-        return np.ascontiguousarray(img[:, :, :3])
-    if hasattr(obj, "format"):
-        decoded = cv2.imdecode(data, cv2.IMREAD_COLOR) if len(data) else None
-        if decoded is None:
-            raise _FieldMissing(f"{msgtype}: cannot decode the compressed image ({obj.format})")
-        return cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
-    raise _FieldMissing(f"{msgtype}: the images field is neither a sensor_msgs/Image (height, width, encoding, "
-                        f"data) nor a CompressedImage (format, data)")
-
-
 @dataclass
 class _Series:
     """Readings of one section: times and whatever value the extractor returned."""
@@ -432,50 +177,6 @@ class _Series:
     times: list[float] = field(default_factory=list)
     values: list[Any] = field(default_factory=list)
 
-
-def _extractor(section: str, source: Source) -> Callable[[object, str], Any]:
-    if section == "images":
-        return lambda obj, t: _image(obj, t)
-    if section == "action":
-        return lambda obj, t: _number(obj, f"{t}.{source.field}")
-    if section == "wrench":
-        ws: WrenchSource = source  # type: ignore[assignment]
-
-        def wrench(obj: object, t: str) -> list[float]:
-            out = []
-            for part in (ws.force, ws.torque):
-                vec = _resolve(obj, part, f"{t}.{source.field or ''}")
-                out += [_number(getattr(vec, axis, None), f"{t}.{part}.{axis}") for axis in "xyz"]
-            return out
-
-        return wrench
-    if section == "joints":
-        js: JointSource = source  # type: ignore[assignment]
-
-        def joints(obj: object, t: str) -> tuple[list[str], np.ndarray, np.ndarray | None, np.ndarray | None]:
-            names = [str(n) for n in _resolve(obj, js.name, t)]  # type: ignore[attr-defined]
-            arrays = []
-            for part in (js.position, js.velocity, js.effort):
-                arr = None if part is None else np.asarray(_resolve(obj, part, t), dtype=np.float64).reshape(-1)
-                arrays.append(arr if arr is not None and len(arr) == len(names) else None)
-            if arrays[0] is None:
-                raise _FieldMissing(f"{t}: {js.position} must have one value per name ({len(names)})")
-            return names, arrays[0], arrays[1], arrays[2]
-
-        return joints
-    gs: GripperSource = source  # type: ignore[assignment]
-
-    def gripper(obj: object, t: str) -> float | None:
-        if gs.joint is None:
-            return _number(obj, f"{t}.{source.field}")
-        names = [str(n) for n in getattr(obj, "name", [])]
-        if not hasattr(obj, "position"):
-            raise _FieldMissing(f"{t}: gripper.joint needs a JointState field (name, position)")
-        if gs.joint not in names:
-            return None  # this message carries other joints
-        return _number(obj.position[names.index(gs.joint)], f"{t}.position")  # type: ignore[attr-defined]
-
-    return gripper
 
 
 def _order(times: list[float]) -> np.ndarray:
@@ -495,21 +196,6 @@ def _fill_leading(values: np.ndarray) -> np.ndarray:
         values[: finite[0]] = values[finite[0]]
     return values
 
-
-def gripper_state(raw: np.ndarray, thresholds: tuple[float, float] | None, closed_when: str = "below") -> np.ndarray:
-    """Raw gripper values -> +0.5 closed, 0 partially closed, -0.5 open (thesis section 5.2)."""
-    raw = np.asarray(raw, dtype=np.float64)
-    if thresholds is None:
-        return raw
-    low, high = thresholds
-    state = np.zeros_like(raw)
-    if closed_when == "below":
-        state[raw < low] = 0.5
-        state[raw > high] = -0.5
-    else:
-        state[raw > high] = 0.5
-        state[raw < low] = -0.5
-    return state
 
 
 @dataclass
@@ -537,12 +223,12 @@ def _import(bag: _Bag, mapping: BagMapping, outcome: int | None, task: str | Non
     for name, source in sections.items():
         if source.topic not in topics:
             listed = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items())) or "none"
-            raise MappingError(f"{_where(mapping, (name, 'topic'))}: the bag {bag.path} has no topic "
+            raise MappingError(f"{where(mapping, (name, 'topic'))}: the bag {bag.path} has no topic "
                                f"'{source.topic}'; its topics are: {listed}")
     by_topic: dict[str, list[str]] = {}
     for name, source in sections.items():
         by_topic.setdefault(source.topic, []).append(name)
-    extract = {name: _extractor(name, source) for name, source in sections.items()}
+    extract = {name: extractor(name, source) for name, source in sections.items()}
     series = {name: _Series() for name in sections}
     connections = [c for c in bag.reader.connections if c.topic in by_topic]
     counts = dict.fromkeys(by_topic, 0)
@@ -558,12 +244,12 @@ def _import(bag: _Bag, mapping: BagMapping, outcome: int | None, task: str | Non
             for name in by_topic[connection.topic]:
                 source = sections[name]
                 try:
-                    value = extract[name](_resolve(msg, source.field, connection.msgtype), connection.msgtype)
+                    value = extract[name](resolve(msg, source.field, connection.msgtype), connection.msgtype)
                     if value is None:
                         continue
-                    t = _stamp(msg, source, bag_time, connection.msgtype)
-                except _FieldMissing as exc:
-                    raise MappingError(f"{_where(mapping, (name, 'field'))}: {exc}") from None
+                    t = stamp_of(msg, source, bag_time, connection.msgtype)
+                except FieldMissing as exc:
+                    raise MappingError(f"{where(mapping, (name, 'field'))}: {exc}") from None
                 series[name].times.append(t)
                 series[name].values.append(value)
     except (MappingError, TrialError):
@@ -574,7 +260,7 @@ def _import(bag: _Bag, mapping: BagMapping, outcome: int | None, task: str | Non
     notes: list[str] = []
     for name, s in series.items():
         if not s.times:
-            raise MappingError(f"{_where(mapping, (name,))}: no readings on topic {sections[name].topic} "
+            raise MappingError(f"{where(mapping, (name,))}: no readings on topic {sections[name].topic} "
                                f"({counts[sections[name].topic]} messages)")
         kept = len(_order(s.times))
         if kept < len(s.times):
@@ -646,30 +332,21 @@ def _joint_streams(s: _Series, source: JointSource, mapping: BagMapping) -> tupl
     missing = [n for n in names if n not in seen_any]
     if missing:
         listed = ", ".join(sorted(seen_any))
-        raise MappingError(f"{_where(mapping, ('joints', 'joints'))}: joints {missing} never appear on "
+        raise MappingError(f"{where(mapping, ('joints', 'joints'))}: joints {missing} never appear on "
                            f"{source.topic}; the joints there are: {listed}")
-    column = {n: k for k, n in enumerate(names)}
-    latest = np.full((3, len(names)), np.nan)
-    has_rate = [True, source.velocity is not None, source.effort is not None]
+    merger = JointMerger(names)
     times: list[float] = []
     rows: list[np.ndarray] = []
     for i in order:
-        msg_names, pos, vel, eff = s.values[i]
-        hit = False
-        for k, arr in enumerate((pos, vel, eff)):
-            if arr is None:
-                if k and any(n in column for n in msg_names):
-                    has_rate[k] = False
-                continue
-            for n, v in zip(msg_names, arr):
-                if n in column:
-                    latest[k, column[n]] = v
-                    hit = True
-        if hit and np.isfinite(latest[0]).all():
+        row = merger.add(*s.values[i])
+        if row is not None:
             times.append(s.times[i])
-            rows.append(latest.copy())
+            rows.append(row)
+    has_rate = merger.has_rate
+    has_rate[1] = has_rate[1] and source.velocity is not None
+    has_rate[2] = has_rate[2] and source.effort is not None
     if not rows:
-        raise MappingError(f"{_where(mapping, ('joints',))}: no message on {source.topic} gives positions of "
+        raise MappingError(f"{where(mapping, ('joints',))}: no message on {source.topic} gives positions of "
                            f"all of {names}")
     keep = _order(times)
     t = np.asarray(times)[keep]
