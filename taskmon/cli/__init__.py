@@ -38,6 +38,8 @@ COMMANDS = (
     "schema",
     "info",
     "import_bag",
+    "replay",
+    "live",
     "plugins",
 )
 
