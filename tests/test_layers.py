@@ -31,6 +31,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("taskmon.report",),
     ("taskmon.monitor",),
     ("taskmon.pipeline",),
+    ("taskmon.ros2",),
     ("taskmon.testing",),
     ("taskmon.cli", "taskmon.__main__"),
 ]
