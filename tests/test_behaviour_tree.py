@@ -261,3 +261,66 @@ def test_example_tree_replays_a_simulated_drop_and_takes_the_recovery_branch():
     # the tree stopped the task: the later actions never started, the failing one was interrupted
     assert [r.action.name for r in result["finished"]] == ["approach"]
     assert result["finished"][0].status == "INTERRUPTED"
+
+
+def _read_blackboard(namespace: str) -> dict:
+    from taskmon.tracking.guard import BLACKBOARD_KEYS
+
+    reader = py_trees.blackboard.Client(name="reader", namespace=namespace)
+    for key in BLACKBOARD_KEYS:
+        reader.register_key(key=key, access=py_trees.common.Access.READ)
+    return {key: reader.get(key) for key in BLACKBOARD_KEYS}
+
+
+def test_guard_writes_the_failure_to_the_blackboard_and_keeps_feedback_short():
+    from taskmon.tracking.guard import FEEDBACK_CHARS
+
+    py_trees.blackboard.Blackboard.clear()
+    root, guard, recovery, monitor, clock = build(drop_at=None)
+    run_tree(root, clock, 3)
+    assert _read_blackboard("/taskmon") == {"verdict": "nominal", "failure_mode": None, "action": "grasp",
+                                            "onset": None, "evidence": "", "recovery": "", "level": "ok"}
+    root, guard, recovery, monitor, clock = build(drop_at=0.7)
+    run_tree(root, clock, 30)
+    board = _read_blackboard("/taskmon")
+    assert board["verdict"] == board["failure_mode"] == "drop" and board["action"] == "carry"
+    assert board["onset"] == pytest.approx(0.7) and board["recovery"] == "pick the object up again"
+    assert "gripper = -0.50, expected above 0.25" in board["evidence"] and len(board["evidence"]) <= 120
+    assert len(guard.feedback_message) <= FEEDBACK_CHARS < len(guard.failure.explanation) + 1
+    assert guard.feedback_message.startswith("drop during 'carry' at 0.70 s: expectation 'holding'")
+
+
+def test_guard_on_a_worker_steps_asynchronously_and_still_catches_the_drop():
+    from taskmon.monitor.worker import MonitorWorker
+
+    py_trees.blackboard.Blackboard.clear()
+    root, guard, recovery, monitor, clock = build(drop_at=0.7)
+    worker = MonitorWorker(monitor.step, maxsize=4)
+    guard.monitor, guard.asynchronous = worker, True
+    try:
+        statuses = []
+        for i in range(40):
+            clock.t = round(i * 0.1, 6)
+            root.tick_once()
+            statuses.append(root.status)
+            worker.drain(5)  # the tree ticks at 10 Hz; the worker keeps up
+            if root.status != Status.RUNNING:
+                break
+    finally:
+        worker.close()
+    assert recovery.status == Status.SUCCESS and guard.failure.verdict == "drop"
+    assert 8 <= len(statuses) <= 9  # the verdict of the drop tick arrives on that tick or the next
+    assert worker.dropped == 0 and _read_blackboard("/taskmon")["verdict"] == "drop"
+
+
+def test_a_monitoring_error_is_unmonitored_on_the_blackboard_never_nominal():
+    py_trees.blackboard.Blackboard.clear()
+
+    def broken_source():
+        raise OSError("camera unplugged")
+
+    root, guard, recovery, monitor, clock = build(drop_at=None, observe=broken_source)
+    run_tree(root, clock, 3)
+    board = _read_blackboard("/taskmon")
+    assert board["verdict"] == "unmonitored" and board["level"] == "error"
+    assert "camera unplugged" in board["evidence"]

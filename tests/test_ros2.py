@@ -334,3 +334,64 @@ def test_a_step_that_raises_is_counted_and_the_worker_goes_on():
 
 def test_json_of_verdicts_is_plain_json():
     assert json.loads(json.dumps({"onset": None, "x": math.pi}))["onset"] is None
+
+
+# -- a guard following another node's verdicts -----------------------------------------------------
+
+
+def test_verdict_guard_fails_on_a_remote_alarm_and_says_unmonitored_when_the_node_goes_quiet(monkeypatch):
+    import py_trees
+    from py_trees.common import Status
+
+    from taskmon.ros2.dds import Participant, loopback_config
+    from taskmon.ros2.follow import VerdictGuard
+    from taskmon.ros2.live import DIAGNOSTICS_TOPIC, VERDICT_TOPIC
+
+    monkeypatch.setenv("CYCLONEDDS_URI", loopback_config())
+    py_trees.blackboard.Blackboard.clear()
+    domain = 20 + __import__("os").getpid() % 80
+    node = Participant(domain)
+    verdicts = node.writer(VERDICT_TOPIC, msgs.String)
+    diagnostics = node.writer(DIAGNOSTICS_TOPIC, msgs.DiagnosticArray)
+    wall = Wall()
+    guard = VerdictGuard(domain=domain, stale_after_s=1.0, namespace="/arm", wall=wall)
+    guard.setup()
+    deadline = time.monotonic() + 30
+    while not (verdicts.get_matched_subscriptions() and diagnostics.get_matched_subscriptions()):
+        assert time.monotonic() < deadline, "the guard's readers never matched"
+        time.sleep(0.05)
+    time.sleep(0.3)
+
+    def tick_until(status, what):
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            guard.tick_once()
+            if guard.status == status:
+                return
+            time.sleep(0.02)
+        raise AssertionError(f"{what}: status {guard.status}, {guard.feedback_message}")
+
+    kv = [msgs.KeyValue("execution", "execution_0001"), msgs.KeyValue("verdict", "nominal")]
+    diagnostics.write(msgs.DiagnosticArray(status=[msgs.DiagnosticStatus(level=0, values=kv)]))
+    tick_until(Status.RUNNING, "nominal")
+    explanation = ("Drop during 'carry': the object fell. expectation 'holding': gripper = -0.50, expected above "
+                   "0.25. Recovery: pick the object up again")
+    verdicts.write(msgs.String(json.dumps({"event": "alarm", "execution": "execution_0001", "name": "carry",
+                                           "verdict": "drop", "onset": 0.7, "explanation": explanation})))
+    tick_until(Status.FAILURE, "alarm")
+    assert guard.feedback_message == ("drop during 'carry' at 0.70 s: expectation 'holding': gripper = -0.50, "
+                                      "expected above 0.25. Recovery: pick the object up again")
+    reader = py_trees.blackboard.Client(name="r", namespace="/arm")
+    for key in ("verdict", "recovery", "level"):
+        reader.register_key(key=key, access=py_trees.common.Access.READ)
+    assert (reader.verdict, reader.recovery, reader.level) == ("drop", "pick the object up again", "error")
+    # a new execution clears the failure; then silence: unmonitored, never nominal
+    kv[0] = msgs.KeyValue("execution", "execution_0002")
+    diagnostics.write(msgs.DiagnosticArray(status=[msgs.DiagnosticStatus(level=0, values=kv)]))
+    tick_until(Status.RUNNING, "next execution")
+    wall.now += 5.0
+    guard.tick_once()
+    assert guard.status == Status.RUNNING and reader.verdict == "unmonitored" and reader.level == "stale"
+    guard.fail_when_unmonitored = True
+    guard.tick_once()
+    assert guard.status == Status.FAILURE and guard.feedback_message.startswith("unmonitored: nothing from")
