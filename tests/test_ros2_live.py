@@ -214,16 +214,20 @@ def test_a_birl_bag_replayed_into_live_gives_the_offline_verdicts(real_fixtures,
     listener = Listener(domain)
     live = _live("birl_pick_place", tmp_path / "models", "taskmon_trial_sensors", tmp_path / "out", domain, dds_env)
     try:
-        replay = _replay(bag, "taskmon_trial_sensors", domain, dds_env, 3.0, "--bag-mapping", "birl_baxter")
+        replay = _replay(bag, "taskmon_trial_sensors", domain, dds_env, 1.0, "--bag-mapping", "birl_baxter")
         assert replay.wait(WAIT) == 0, replay.communicate()[1]
-        listener.wait_for(lambda: len(listener.frames("execution_0001")) >= len(levels), what="every frame")
+        listener.wait_for(lambda: sum(len(listener.frames(f"execution_000{i}")) for i in (1, 2)) >= len(levels),
+                          what="every frame")
     finally:
         code, out, err = _stop(live)
         listener.close()
     assert code == 0, err
-    reports = sorted((tmp_path / "out").glob("execution_*/report.json"))
-    assert len(reports) == 1, reports
-    report = Report.model_validate(json.loads(reports[0].read_text()))
-    assert report.health.frames == trial.n_frames
-    assert _actions(report) == _actions(reference)
-    assert [d[0] for d in listener.frames("execution_0001")] == levels
+    # the bag ends back in idle, the graph's start action: live, that begins a second execution
+    assert reference.actions[0].name == reference.actions[-1].name == "idle"
+    first = Report.model_validate(json.loads((tmp_path / "out" / "execution_0001" / "report.json").read_text()))
+    second = Report.model_validate(json.loads((tmp_path / "out" / "execution_0002" / "report.json").read_text()))
+    assert first.health.frames + second.health.frames == trial.n_frames
+    assert _actions(first) == _actions(reference)[:-1]
+    assert [a.name for a in second.actions] == ["idle"]
+    assert [d[0] for d in listener.frames("execution_0001")] == levels[: first.health.frames]
+    assert all(d[1]["dropped_frames"] == "0" for d in listener.frames("execution_0001"))
