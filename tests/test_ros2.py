@@ -395,3 +395,32 @@ def test_verdict_guard_fails_on_a_remote_alarm_and_says_unmonitored_when_the_nod
     guard.fail_when_unmonitored = True
     guard.tick_once()
     assert guard.status == Status.FAILURE and guard.feedback_message.startswith("unmonitored: nothing from")
+
+
+# -- the command line refuses bad input with one clear line ------------------------------------------
+
+
+def test_replay_and_live_refuse_bad_input_with_a_clear_error(sim_trial, tmp_path, capsys):
+    from taskmon.cli import main
+
+    assert main(["replay", str(tmp_path / "nope"), "--topics", "taskmon_trial"]) == 1
+    assert "nope: no such trial or bag" in capsys.readouterr().err
+    assert main(["replay", str(sim_trial.path), "--topics", "no_such_mapping"]) == 1
+    err = capsys.readouterr().err
+    assert "no_such_mapping: no such mapping file, and no bundled mapping of that name" in err
+    assert "taskmon_trial" in err and "Traceback" not in err
+    assert main(["replay", str(sim_trial.path), "--topics", "taskmon_trial", "--rate", "0"]) == 1
+    assert "--rate: expected a positive number, got 0.0" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("schema_version: 1\nimages: {topic: /cam, type: foo_msgs/msg/Bar}\n")
+    assert main(["replay", str(sim_trial.path), "--topics", str(bad)]) == 1
+    assert "bad.yaml:2:29: images.type: message type 'foo_msgs/msg/Bar' is not one taskmon ships" in \
+        capsys.readouterr().err
+    models = tmp_path / "models"
+    assert main(["live", "--task", "bookshelf_place", "--models", str(models), "--topics", "taskmon_trial",
+                 "--out", str(tmp_path / "out"), "--queue", "0"]) == 1
+    assert "--queue: expected at least 1 frame, got 0" in capsys.readouterr().err
+    assert main(["live", "--task", "bookshelf_place", "--models", str(models), "--topics", "taskmon_trial",
+                 "--out", str(tmp_path / "out"), "--domain", "300"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.strip()

@@ -93,9 +93,12 @@ def section_types(mapping: BagMapping) -> dict[str, str]:
 
 
 def topic_types(mapping: BagMapping) -> dict[str, str]:
-    """Topic -> message type; two sections on one topic must agree on its type."""
+    """Topic -> message type; each one shipped (:mod:`taskmon.ros2.msgs`), two sections on one topic agreeing."""
+    from taskmon.ros2.msgs import message_type
+
     topics: dict[str, str] = {}
     for name, msgtype in section_types(mapping).items():
+        message_type(msgtype, where(mapping, (name, "type") if mapping.sections()[name].type else (name,)))
         topic = mapping.sections()[name].topic
         if topics.setdefault(topic, msgtype) != msgtype:
             raise MappingError(f"{where(mapping, (name, 'type'))}: topic {topic} is read as {topics[topic]} by "
@@ -437,8 +440,6 @@ class LiveNode:
         self.mapping = mapping
         self.stale_after_s = float(stale_after_s)
         self.types = topic_types(mapping)
-        for topic, msgtype in self.types.items():
-            msgs.message_type(msgtype, f"topic {topic}")
         self.session = LiveSession(task, models, out, stale_after_s=stale_after_s, html=html,
                                    publish_verdict=self._publish_verdict, **monitor_options)
         self.assembler = LiveAssembler(mapping, sync_wait_s, with_frames=self.session.with_frames)

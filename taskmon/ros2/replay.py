@@ -139,6 +139,9 @@ def events(trial: Trial, mapping: BagMapping) -> list[Event]:
         out.append(Event(float(t), 1 if name == clock else 0, source.topic, build))
 
     if "images" in sections:
+        if types["images"] not in ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"):
+            raise MappingError(f"{where(mapping, ('images', 'type'))}: replay publishes images as "
+                               f"sensor_msgs/msg/Image or sensor_msgs/msg/CompressedImage, not {types['images']}")
         if trial.frames is None:
             raise TaskmonError(f"trial {trial.name} has no video, but the mapping has an images section; use a "
                                f"mapping without one (taskmon_trial_sensors)")
