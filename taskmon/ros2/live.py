@@ -47,7 +47,7 @@ import numpy as np
 
 from taskmon.common import NOMINAL, UNMONITORED, Level
 from taskmon.detectors.frames import needs_frames
-from taskmon.errors import MappingError, TaskmonError
+from taskmon.errors import MappingError
 from taskmon.monitor.monitor import DEFAULT_STALE_AFTER_S, FrameVerdict, Monitor
 from taskmon.monitor.worker import MonitorWorker
 from taskmon.observation import Observation
@@ -300,8 +300,9 @@ class LiveSession:
     def __init__(self, task: TaskModel, models: Models, out: str | Path, *,
                  stale_after_s: float = DEFAULT_STALE_AFTER_S, html: bool = True,
                  publish_verdict: Callable[[dict[str, Any]], None] | None = None,
-                 **monitor_options: Any) -> None:
+                 health_notes: Callable[[], list[str]] | None = None, **monitor_options: Any) -> None:
         self.task = task
+        self.health_notes = health_notes  # node-level lines (drops, lag) for the report ending now
         self.models = models
         self.out = Path(out)
         self.html = html
@@ -386,7 +387,10 @@ class LiveSession:
             return None
         report = self.monitor.finish()
         self._events_after_finish()
-        report.health.warnings.extend(self.notes)
+        if self.health_notes is not None:
+            self.notes.extend(self.health_notes())
+        report.health.warnings.extend(dict.fromkeys(self.notes))
+        self.notes = []
         folder = self.out / self.execution
         folder.mkdir(parents=True, exist_ok=True)
         write_report(report, folder)
@@ -441,7 +445,9 @@ class LiveNode:
         self.stale_after_s = float(stale_after_s)
         self.types = topic_types(mapping)
         self.session = LiveSession(task, models, out, stale_after_s=stale_after_s, html=html,
-                                   publish_verdict=self._publish_verdict, **monitor_options)
+                                   publish_verdict=self._publish_verdict, health_notes=self._health_notes,
+                                   **monitor_options)
+        self._dropped_reported = 0
         self.assembler = LiveAssembler(mapping, sync_wait_s, with_frames=self.session.with_frames)
         self.participant = Participant(domain)
         self.readers = {topic: self.participant.reader(topic, msgs.message_type(msgtype), reliable=reliable)
@@ -559,14 +565,18 @@ class LiveNode:
             self._status(3, "no frames: silent topics " + ", ".join(silent), values, time.time(),
                          self.session.execution)
 
+    def _health_notes(self) -> list[str]:
+        """Frames dropped since the last report (called on the worker thread when an execution ends)."""
+        dropped, self._dropped_reported = self.worker.dropped - self._dropped_reported, self.worker.dropped
+        if not dropped:
+            return []
+        return [f"live: {dropped} frames dropped (the monitor fell behind; queue of {self.worker.maxsize}); "
+                f"max queue lag so far {self.worker.max_lag_s * 1000.0:.0f} ms"]
+
     def close(self) -> None:
         """Monitor what is queued, write the open execution's report, stop the worker."""
         try:
             self.worker.drain(30.0)
-            if self.worker.dropped:
-                self.session.notes.append(f"live: {self.worker.dropped} frames dropped (the monitor fell behind; "
-                                          f"queue of {self.worker.maxsize}); max queue lag "
-                                          f"{self.worker.max_lag_s * 1000.0:.0f} ms")
             if self.assembler.out_of_order:
                 self.session.notes.append(f"live: {self.assembler.out_of_order} clock messages arrived older than "
                                           f"a frame already monitored and were skipped")
@@ -578,7 +588,3 @@ class LiveNode:
         return (f"{self.messages} messages, {self.frames_in} frames, {self.worker.dropped} dropped, "
                 f"{self.session.executions} executions, max queue lag {self.worker.max_lag_s * 1000.0:.0f} ms")
 
-
-def check_models(models: Models, where_: str) -> None:
-    if not models.detectors:
-        raise TaskmonError(f"{where_}: no fitted detectors to run")
