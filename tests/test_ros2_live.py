@@ -102,7 +102,8 @@ class Listener:
 def _live(task: str, models: Path, topics: str, out: Path, domain: int, env: dict) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "taskmon", "live", "--task", task, "--models", str(models),
                              "--topics", topics, "--out", str(out), "--domain", str(domain), "--reliable",
-                             "--no-html", "--stale-after", "0.5"],
+                             "--no-html", "--stale-after", "0.5",
+                             "--queue", "100000"],  # a loaded machine may be slower than real time: no drops
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -450,7 +450,10 @@ class LiveNode:
         self._dropped_reported = 0
         self.assembler = LiveAssembler(mapping, sync_wait_s, with_frames=self.session.with_frames)
         self.participant = Participant(domain)
-        self.readers = {topic: self.participant.reader(topic, msgs.message_type(msgtype), reliable=reliable)
+        # the DDS thread takes samples as they come; the reader's history only covers its hiccups (images
+        # are big, so fewer of them)
+        self.readers = {topic: self.participant.reader(topic, msgs.message_type(msgtype), reliable=reliable,
+                                                       depth=200 if "Image" in msgtype else 2000)
                         for topic, msgtype in self.types.items()}
         self.diagnostics = self.participant.writer(DIAGNOSTICS_TOPIC, msgs.DiagnosticArray, depth=50)
         self.verdicts = self.participant.writer(VERDICT_TOPIC, msgs.String, depth=200)
