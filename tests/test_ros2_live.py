@@ -166,7 +166,9 @@ def test_replayed_simulated_trial_gives_the_offline_verdicts_then_a_killed_repla
         second.kill()
         second.communicate(timeout=WAIT)
         listener.wait_for(lambda: any(d[0] == 3 and "/camera/image_raw" in d[1].get("stale_topics", "")
-                                      and "time" not in d[1] for d in listener.diagnostics), what="STALE")
+                                      and "time" not in d[1] and d[1]["execution"] == "execution_0002"
+                                      and "no frames: silent topics" in d[2] for d in listener.diagnostics),
+                          what="STALE")
         assert live.poll() is None  # still running
     finally:
         code, out, err = _stop(live)
