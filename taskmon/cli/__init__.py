@@ -39,6 +39,8 @@ COMMANDS = (
     "schema",
     "info",
     "import_bag",
+    "replay",
+    "live",
     "plugins",
 )
 
