@@ -39,6 +39,7 @@ COMMANDS = (
     "info",
     "import_bag",
     "plugins",
+    "cache",
 )
 
 

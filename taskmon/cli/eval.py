@@ -14,6 +14,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from taskmon.cli.options import add_batch_options, cache_of, engine_of
 from taskmon.detectors.discovery import require_valid_configs
 from taskmon.pipeline.evaluate import FUSED, evaluate_task
 from taskmon.pipeline.problems import EXIT_TRIALS_FAILED, summary_line
@@ -36,6 +37,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--fail-fast", action="store_true",
                    help="stop at the first trial that fails to load or monitor (default: report it, skip it, compute "
                         f"the metrics on the others, and exit with code {EXIT_TRIALS_FAILED})")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the per-trial scores an interrupted eval of the same models and trials left in "
+                        "OUT/trials and evaluate only the others")
+    add_batch_options(p)
     return p
 
 
@@ -89,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
     task = load_task(args.task)
     require_valid_configs(task)  # every config problem at its line, before any long work
     evaluation = evaluate_task(task, args.trials, args.models, args.out, split=args.split,
-                               detectors=args.detectors, progress=not args.quiet, fail_fast=args.fail_fast)
+                               detectors=args.detectors, progress=not args.quiet, fail_fast=args.fail_fast,
+                               engine=engine_of(args), resume=args.resume, cache=cache_of(args))
     print_table(evaluation.metrics)
     print_failure_modes(evaluation.metrics)
     print_identification(evaluation.metrics)

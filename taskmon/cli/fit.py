@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from taskmon.cli.options import add_batch_options, cache_of, engine_of
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR
 from taskmon.detectors.discovery import require_valid_configs
 from taskmon.errors import TaskmonError
@@ -41,6 +42,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--fail-fast", action="store_true",
                    help="stop at the first trial that fails to load (default: report it, leave it out, fit on the "
                         f"others, and exit with code {EXIT_TRIALS_FAILED})")
+    add_batch_options(p)
     return p
 
 
@@ -52,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     only = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else None
     task, detectors = detectors_for(task, only)
     result = fit_task(task, args.trials, args.out, detectors=detectors, target_fpr=args.target_fpr,
-                      action_predictor=args.action_predictor, progress=not args.quiet, fail_fast=args.fail_fast, force=args.force)
+                      action_predictor=args.action_predictor, progress=not args.quiet, fail_fast=args.fail_fast, force=args.force,
+                      engine=engine_of(args), cache=cache_of(args))
     n = len(result.detectors)
     data = result.data
     print(f"fitted {n} detector{'s' if n != 1 else ''} for task {task.task} on "

@@ -13,6 +13,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from taskmon.cli.options import add_batch_options, engine_of
 from taskmon.detectors.discovery import require_valid_configs
 from taskmon.errors import TaskmonError
 from taskmon.monitor.monitor import DEFAULT_MAX_DETECTOR_MS, DEFAULT_STALE_AFTER_S
@@ -45,6 +46,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--fail-fast", action="store_true",
                    help="stop at the first trial that fails to load or monitor (default: report it, skip it, go on, "
                         f"and exit with code {EXIT_TRIALS_FAILED})")
+    add_batch_options(p, cache=False)
     return p
 
 
@@ -57,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         raise TaskmonError(f"{args.models}: no fitted detectors to run")
     paths = trial_paths(args.trials, args.split)
     batch = monitor_trials(task, models, paths, args.out, html=not args.no_html, video=not args.no_video,
-                           fail_fast=args.fail_fast, max_detector_ms=args.max_detector_ms or None,
+                           fail_fast=args.fail_fast, engine=engine_of(args), max_detector_ms=args.max_detector_ms or None,
                            stale_after_s=args.stale_after)
     print("\n".join(table_lines(batch.done, args.out, batch.failed)))
     for problem in batch.problems:

@@ -19,7 +19,12 @@ Rules that keep a served value the value a fresh computation would give:
   computing others would compute from a stale history;
 - the store is bounded (``budget_mb``, default ``TASKMON_FEATURE_STORE_MB``
   or 2048); past it the least recently used trials go first, and a trial
-  that does not fit is simply computed again next time.
+  that does not fit is simply computed again next time;
+- with a ``disk`` cache (:mod:`taskmon.features.disk`) every complete
+  trial's values are also written to disk, and a value not in memory is
+  looked up there: later runs, other processes and other detectors get it
+  without computing. Trial keys then include a digest of the trial's files
+  and feature keys the feature's code version.
 
 The store is active inside :func:`shared_features` (the fit pipeline opens
 one for the whole run); outside it every pass computes its own features, as
@@ -38,6 +43,8 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
+
+from taskmon.features.disk import DiskCache, code_version, trial_digest
 
 StoreKey = tuple[str, str]  # (trial key, feature key)
 
@@ -58,10 +65,14 @@ def nbytes(value: Any, _depth: int = 0) -> int:
 
 
 def trial_key(trial: Any) -> str:
-    """A key for a trial's content: name, folder, frame times, frame count and image size."""
+    """A key for a trial's content: name, folder (and a digest of its files), frame times, frame count and
+    image size."""
     h = hashlib.blake2b(digest_size=16)
     h.update(str(getattr(trial, "name", "")).encode())
-    h.update(str(getattr(trial, "path", "")).encode())
+    path = getattr(trial, "path", None)
+    h.update(str(path or "").encode())
+    if path:
+        h.update(str(trial_digest(path)).encode())
     times = getattr(trial, "frame_times", None)
     if times is not None:
         h.update(np.ascontiguousarray(times, dtype=np.float64).tobytes())
@@ -80,7 +91,7 @@ def feature_key(feature: Any) -> str:
         text = repr(config)
     cls = type(feature)
     return f"{getattr(feature, 'name', cls.__name__)}|{cls.__module__}.{cls.__qualname__}|" \
-           f"{getattr(feature, 'version', '1')}|{text}"
+           f"{code_version(cls)}|{text}"
 
 
 @dataclasses.dataclass
@@ -93,10 +104,11 @@ class _Entry:
 class FeatureStore:
     """Per (trial, feature), the values of the frames computed so far, within a byte budget (LRU)."""
 
-    def __init__(self, budget_mb: float | None = None) -> None:
+    def __init__(self, budget_mb: float | None = None, disk: DiskCache | None = None) -> None:
         if budget_mb is None:
             budget_mb = float(os.environ.get("TASKMON_FEATURE_STORE_MB", "2048"))
         self.budget = int(budget_mb * 1024 * 1024)
+        self.disk = disk
         self._entries: OrderedDict[StoreKey, _Entry] = OrderedDict()
         self.used = 0
         self.hits = 0  # frames served
@@ -106,14 +118,27 @@ class FeatureStore:
         """The stored values of a trial's feature (None when there are none a pass may use)."""
         entry = self._entries.get(key)
         if entry is None or (stateful and not entry.complete):
-            self.misses += 1
-            return None
+            values = self.disk.get(_disk_key(key)) if self.disk is not None else None
+            if not isinstance(values, dict):
+                self.misses += 1
+                return None
+            self._keep(key, values, True)
+            return values
         self._entries.move_to_end(key)
         return entry.values
 
     def put(self, key: StoreKey, values: dict[int, Any], complete: bool) -> None:
-        """Keep a trial's feature values (merged with what is stored); evicts the least recently used."""
-        if self.budget <= 0 or not values:
+        """Keep a trial's feature values (merged with what is stored); evicts the least recently used.
+
+        A complete trial also goes to the disk cache, when there is one."""
+        if not values:
+            return
+        if self.disk is not None and complete:
+            self.disk.put(_disk_key(key), dict(values))
+        self._keep(key, values, complete)
+
+    def _keep(self, key: StoreKey, values: dict[int, Any], complete: bool) -> None:
+        if self.budget <= 0:
             return
         old = self._entries.pop(key, None)
         if old is not None:
@@ -135,6 +160,10 @@ class FeatureStore:
 
     def __len__(self) -> int:
         return len(self._entries)
+
+
+def _disk_key(key: StoreKey) -> str:
+    return f"{key[0]}|{key[1]}"
 
 
 _ACTIVE: list[FeatureStore] = []

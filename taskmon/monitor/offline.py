@@ -14,6 +14,7 @@ from typing import Any
 
 from taskmon.detectors.contract import Detector
 from taskmon.detectors.frames import needs_frames
+from taskmon.features.store import trial_key
 from taskmon.monitor.monitor import FrameVerdict, Monitor
 from taskmon.observation import ActionTracker, observations_from_trial
 from taskmon.report.model import GroundTruth, Report, Segment
@@ -37,10 +38,15 @@ def monitor_trial(task: TaskModel, detectors: Sequence[Detector], trial: Trial, 
     monitor = Monitor(task, detectors, tracker or tracker_for(task, trial, expected_durations),
                       trial_name=trial.name, **monitor_options)
     frames = needs_frames(detectors) if with_frames is None else with_frames
+    shared = monitor.frames.cache.store is not None  # inside shared_features: features kept between runs
+    if shared:
+        monitor.frames.reset(f"{trial_key(trial)}|{'frames' if frames else 'no-frames'}")
     for observation in observations_from_trial(trial, with_frames=frames):
         verdict = monitor.step(observation)
         if on_frame is not None:
             on_frame(verdict)
+    if shared:
+        monitor.frames.finish(trial.n_frames)
     report = monitor.finish()
     return attach_recording(report, task, trial)
 

@@ -114,18 +114,48 @@ def write_report(report: Report, folder: Path) -> Path:
 
 
 def monitor_trials(task: TaskModel, models: Models, paths: Sequence[str | Path], out: str | Path, *,
-                   html: bool = True, video: bool = True, fail_fast: bool = False,
+                   html: bool = True, video: bool = True, fail_fast: bool = False, engine: Any = None,
                    **monitor_options: Any) -> BatchResult:
-    """Monitor each trial, write its report and renderings; a trial that fails is reported and skipped."""
+    """Monitor each trial, write its report and renderings; a trial that fails is reported and skipped.
+
+    ``engine`` (:class:`taskmon.pipeline.engine.Engine`): where the trials
+    are monitored (default: one after the other in this process); the
+    reports are the same.
+    """
     out = Path(out)
     with output_lock(out, "taskmon monitor"):
-        return _monitor_all(task, models, paths, out, html, video, fail_fast, monitor_options)
+        return _monitor_all(task, models, paths, out, html, video, fail_fast, monitor_options, engine)
+
+
+@dataclass(frozen=True)
+class _MonitorJob:
+    task: TaskModel
+    models: Models
+    html: bool
+    video: bool
+    monitor_options: dict[str, Any]
+
+
+def _monitor_in_worker(job: _MonitorJob, item: tuple[Path, Path]) -> tuple[Report, list[str]]:
+    from taskmon.pipeline.engine import stage
+
+    path, folder = item
+    trial = stage("load", lambda: load_trial(path))
+    problems: list[str] = []
+    done = stage("monitor", lambda: _monitor_one(job.task, job.models, trial, folder, job.html, job.video, problems,
+                                                 job.monitor_options))
+    return done.report, problems
 
 
 def _monitor_all(task: TaskModel, models: Models, paths: Sequence[str | Path], out: Path, html: bool, video: bool,
-                 fail_fast: bool, monitor_options: dict[str, Any]) -> BatchResult:
+                 fail_fast: bool, monitor_options: dict[str, Any], engine: Any = None) -> BatchResult:
+    from taskmon.pipeline.engine import run_trials
+
     result = BatchResult()
     used: set[str] = set()
+    parallel = engine is not None and (engine.kind == "ray" or engine.local_workers > 1) and len(paths) > 1
+    queued: list[tuple[Path, Path]] = []
+    loaded: dict[Path, Trial] = {}
     for path in paths:
         trial = attempt(path, "load", lambda path=path: load_trial(path), result.failed, fail_fast)
         if trial is None:
@@ -136,10 +166,27 @@ def _monitor_all(task: TaskModel, models: Models, paths: Sequence[str | Path], o
             name, suffix = f"{trial.name}_{suffix}", suffix + 1
         used.add(name)
         folder = out / name
+        if parallel:  # the workers load and monitor; this process keeps the trial for the result
+            queued.append((Path(path), folder))
+            loaded[folder] = trial
+            continue
         done = attempt(path, "monitor", lambda trial=trial, folder=folder: _monitor_one(
             task, models, trial, folder, html, video, result.problems, monitor_options), result.failed, fail_fast)
         if done is not None:
             result.done.append(done)
+    if queued:
+        job = _MonitorJob(task, models, html, video, dict(monitor_options))
+        finished: dict[int, Monitored] = {}
+        for outcome in run_trials(_monitor_in_worker, job, queued, engine=engine, fail_fast=fail_fast,
+                                  name_of=lambda item: str(item[0])):
+            if outcome.problem is not None:
+                result.failed.append(outcome.problem)
+                continue
+            report, problems = outcome.result
+            folder = outcome.item[1]
+            result.problems.extend(problems)
+            finished[outcome.index] = Monitored(loaded[folder], report, folder)
+        result.done.extend(finished[i] for i in sorted(finished))
     if (len(result.done) > 1 or result.failed) and html:
         write_index = _renderer("taskmon.report.html", "write_index")
         if write_index is not None:

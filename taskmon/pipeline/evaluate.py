@@ -23,18 +23,19 @@ re-analysis) and ROC / PR curves as SVG (no plotting library needed)::
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
-import sys
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+import pickle
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from taskmon.atomic import output_lock, write_text, write_with
+from taskmon.atomic import output_lock, write_bytes, write_text, write_with
 from taskmon.common import NOMINAL, UNMONITORED
 from taskmon.detectors.contract import Detector
 from taskmon.errors import TaskmonError
@@ -48,8 +49,9 @@ from taskmon.metrics.anomaly import (
 )
 from taskmon.monitor.offline import monitor_trial
 from taskmon.pipeline.batch import trial_paths
+from taskmon.pipeline.engine import SERIAL, Engine, run_trials, stage, trial_name
 from taskmon.pipeline.models import Models, load_models
-from taskmon.pipeline.problems import TrialProblem, attempt
+from taskmon.pipeline.problems import TrialProblem
 from taskmon.task.model import TaskModel
 from taskmon.trial.layouts import load_trial
 from taskmon.trial.trial import Trial
@@ -92,26 +94,177 @@ class Collected:
             self.raw.setdefault(key, []).append(raw[key])
 
 
-def collect(task: TaskModel, models: Models, paths: Sequence[Path],
-            progress: bool = True, fail_fast: bool = False) -> tuple[Collected, list[Trial]]:
-    """Monitor each trial and keep its per-frame scores; returns them and the loaded trials.
+TRIALS_FOLDER = "trials"
+RUN_FILE = "run.json"
+_SCORE_MAGIC = b"TASKMON-TRIAL-SCORES-1\n"
 
-    A trial that fails to load or monitor is skipped and listed in ``Collected.skipped``
+
+@dataclass(frozen=True)
+class _EvalJob:
+    """What every worker of an evaluation needs: the task, the models, where to write, the feature cache."""
+
+    task: TaskModel
+    models: Models
+    scores_dir: Path | None
+    cache: Any = None  # a DiskCache, or None
+
+
+def collect(task: TaskModel, models: Models, paths: Sequence[Path], progress: bool = True, fail_fast: bool = False,
+            *, engine: Engine = SERIAL, scores_dir: Path | None = None, resume: bool = False,
+            cache: Any = None) -> tuple[Collected, Sequence[Trial]]:
+    """Monitor each trial and keep its per-frame scores; returns them and the evaluated trials.
+
+    The trials run on ``engine`` (one per worker at a time). With
+    ``scores_dir`` each trial's scores go to their own file there as soon
+    as they are computed (``resume``: a trial whose file is already there and
+    reads back is not monitored again), and the scores are gathered from the
+    files in the trials' order, so the result is the same for any engine
+    and any interruption. The trials returned are loaded again when
+    iterated (memory does not grow with their number). A trial that fails
+    to load or monitor is skipped and listed in ``Collected.skipped``
     (``fail_fast``: raise instead).
     """
-    from tqdm import tqdm
-
     names = [d.instance_name for d in models.detectors]
     out = Collected(names)
-    trials: list[Trial] = []
-    for path in tqdm(paths, desc="eval", unit="trial", disable=not progress, file=sys.stderr):
-        trial = attempt(path, "load", lambda path=path: load_trial(path), out.skipped, fail_fast)
-        if trial is None:
+    items = list(enumerate(paths))
+    found: dict[int, Collected] = {}
+    if scores_dir is not None and resume:
+        for index, path in items:
+            done = read_trial_scores(scores_dir, index, path)
+            if done is not None:
+                found[index] = done
+        if found:
+            log.info(f"resuming: {len(found)} of {len(items)} trials already evaluated in {scores_dir}")
+    todo = [item for item in items if item[0] not in found]
+    job = _EvalJob(task, models, scores_dir, cache)
+    problems: dict[int, TrialProblem] = {}
+    for outcome in run_trials(_score_trial, job, todo, engine=engine, progress=progress, desc="eval",
+                              fail_fast=fail_fast, name_of=trial_name):
+        if outcome.problem is not None:
+            problems[outcome.index] = outcome.problem
+        elif scores_dir is None:
+            found[todo[outcome.index][0]] = outcome.result
+        else:
+            found[todo[outcome.index][0]] = None  # on disk; read back in order below
+    evaluated: list[Path] = []
+    for index, path in items:
+        if index in found:
+            single = found[index] if found[index] is not None else read_trial_scores(scores_dir, index, path)
+            if single is None:
+                problems[index] = TrialProblem(str(path), "write", "its score file did not read back")
+                continue
+            merge_collected(out, single)
+            evaluated.append(path)
+    out.skipped.extend(problems[i] for i in sorted(problems))
+    return out, LazyTrials(evaluated)
+
+
+def merge_collected(into: Collected, single: Collected) -> None:
+    """Append the trials of ``single`` to ``into`` (every per-trial list, every per-key list)."""
+    for f in fields(Collected):
+        if f.name in ("names", "skipped"):
             continue
-        if attempt(path, "monitor", lambda trial=trial: _collect_one(task, models, trial, out), out.skipped,
-                   fail_fast):
-            trials.append(trial)
-    return out, trials
+        mine, theirs = getattr(into, f.name), getattr(single, f.name)
+        if isinstance(mine, list):
+            mine.extend(theirs)
+        elif isinstance(mine, dict):
+            for key, values in theirs.items():
+                mine.setdefault(key, []).extend(values)
+
+
+class LazyTrials(Sequence):
+    """Trials loaded when read, one at a time (a detector's ``evaluate(trials)`` over thousands of trials)."""
+
+    def __init__(self, paths: Sequence[Path]) -> None:
+        self.paths = list(paths)
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def __getitem__(self, index: Any) -> Any:
+        if isinstance(index, slice):
+            return LazyTrials(self.paths[index])
+        return load_trial(self.paths[index])
+
+    def __iter__(self) -> Iterator[Trial]:
+        for path in self.paths:
+            yield load_trial(path)
+
+
+def _score_file(scores_dir: Path, index: int, path: Path) -> Path:
+    return scores_dir / f"{index:06d}_{Path(path).name}.scores"
+
+
+def _score_trial(job: _EvalJob, item: tuple[int, Path]) -> Collected | str:
+    """One trial of an evaluation (in a worker): load, monitor, and write its score file."""
+    index, path = item
+    trial = stage("load", lambda: load_trial(path))
+    single = Collected([d.instance_name for d in job.models.detectors])
+
+    def monitored() -> None:
+        if job.cache is None:
+            _collect_one(job.task, job.models, trial, single)
+            return
+        from taskmon.features.store import FeatureStore, shared_features
+
+        with shared_features(FeatureStore(budget_mb=0, disk=job.cache)):
+            _collect_one(job.task, job.models, trial, single)
+
+    stage("monitor", monitored)
+    if job.scores_dir is None:
+        return single
+    payload = pickle.dumps({"path": str(path), "scores": single}, protocol=pickle.HIGHEST_PROTOCOL)
+    data = _SCORE_MAGIC + hashlib.blake2b(payload, digest_size=32).digest() + payload
+    target = _score_file(job.scores_dir, index, path)
+    stage("write", lambda: write_bytes(target, data))
+    return target.name
+
+
+def read_trial_scores(scores_dir: Path | None, index: int, path: Path) -> Collected | None:
+    """A trial's scores written by an earlier (or this) run; None when absent, damaged or of another trial."""
+    if scores_dir is None:
+        return None
+    try:
+        data = _score_file(scores_dir, index, path).read_bytes()
+    except OSError:
+        return None
+    head = len(_SCORE_MAGIC) + 32
+    payload = data[head:]
+    if not data.startswith(_SCORE_MAGIC) or hashlib.blake2b(payload, digest_size=32).digest() != \
+            data[len(_SCORE_MAGIC):head]:
+        return None
+    try:
+        record = pickle.loads(payload)
+    except Exception:  # noqa: BLE001 - a file that does not read back is computed again
+        return None
+    if not isinstance(record, dict) or record.get("path") != str(path) or not isinstance(record.get("scores"),
+                                                                                         Collected):
+        return None
+    return record["scores"]
+
+
+def _prepare_scores_dir(out: Path, models: Models, models_dir: Path, paths: Sequence[Path], resume: bool) -> Path:
+    """``OUT/trials``: kept with ``resume`` when it is of the same models and trials, else emptied."""
+    folder = out / TRIALS_FOLDER
+    models_file = Path(models_dir) / "models.json"
+    run = {"models": hashlib.blake2b(models_file.read_bytes() if models_file.exists() else b"",
+                                     digest_size=16).hexdigest(),
+           "detectors": [d.instance_name for d in models.detectors], "trials": [str(p) for p in paths]}
+    earlier = None
+    if (folder / RUN_FILE).exists():
+        try:
+            earlier = json.loads((folder / RUN_FILE).read_text())
+        except (OSError, ValueError):
+            earlier = None
+    if resume and earlier is not None and earlier != run:
+        raise TaskmonError(f"{folder}: --resume: the scores there are of other models or trials; evaluate into "
+                           f"a new --out, or run without --resume to start over")
+    if not resume or earlier is None:
+        if folder.is_dir():
+            for old in folder.glob("*.scores"):
+                old.unlink(missing_ok=True)
+        write_text(folder / RUN_FILE, json.dumps(run, indent=1))
+    return folder
 
 
 def _collect_one(task: TaskModel, models: Models, trial: Trial, out: Collected) -> bool:
@@ -308,12 +461,19 @@ class Evaluation:
 
 def evaluate_task(task: TaskModel, trials_dir: str | Path, models_dir: str | Path, out: str | Path, *,
                   split: str | None = None, detectors: Sequence[str] | None = None,
-                  progress: bool = True, fail_fast: bool = False) -> Evaluation:
+                  progress: bool = True, fail_fast: bool = False, engine: Engine = SERIAL, resume: bool = False,
+                  cache: str | Path | bool | None = None) -> Evaluation:
     """Monitor the labelled trials of ``trials_dir`` with the fitted models and write the metrics to ``out``.
 
     ``split``: the split of split.json to evaluate (default: ``test`` when
     the dataset has a split.json, else every trial). ``detectors``: only
-    these fitted detectors.
+    these fitted detectors. ``engine``: where the trials run
+    (:mod:`taskmon.pipeline.engine`; the metrics do not depend on it).
+    Each trial's scores are written to ``OUT/trials/`` as it finishes and
+    the metrics are computed from those files; ``resume`` keeps the files
+    of an interrupted run of the same models and trials. ``cache``: the
+    disk feature cache (:func:`taskmon.features.disk.open_cache`: None the
+    default location, ``False`` none).
     """
     trials_dir, out = Path(trials_dir), Path(out)
     models = load_models(models_dir, task, only=detectors or None)
@@ -324,13 +484,18 @@ def evaluate_task(task: TaskModel, trials_dir: str | Path, models_dir: str | Pat
     paths = trial_paths([trials_dir], split)
     if not paths:
         raise TaskmonError(f"{trials_dir}: no trials found" + (f" in split {split!r}" if split else ""))
+    from taskmon.features.disk import open_cache
+
+    disk = open_cache(cache)
     with output_lock(out, "taskmon eval"):
-        return _evaluate(task, trials_dir, models, paths, out, split, progress, fail_fast)
+        scores_dir = _prepare_scores_dir(out, models, Path(models_dir), paths, resume)
+        data, trials = collect(task, models, paths, progress=progress, fail_fast=fail_fast, engine=engine,
+                               scores_dir=scores_dir, resume=resume, cache=disk)
+        return _evaluate(task, trials_dir, models, paths, out, split, data, trials)
 
 
 def _evaluate(task: TaskModel, trials_dir: Path, models: Models, paths: Sequence[Path], out: Path,
-              split: str | None, progress: bool, fail_fast: bool) -> Evaluation:
-    data, trials = collect(task, models, paths, progress=progress, fail_fast=fail_fast)
+              split: str | None, data: Collected, trials: Sequence[Trial]) -> Evaluation:
     if not data.trials:
         raise TaskmonError(f"{trials_dir}: none of the {len(paths)} trials could be evaluated: "
                            + "; ".join(p.line() for p in data.skipped[:3]))

@@ -36,7 +36,9 @@ from taskmon.detectors import discovery
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
 from taskmon.detectors.discovery import build_detectors
 from taskmon.errors import ModelFileError, PluginError, TaskmonError, TrialError
-from taskmon.features.store import shared_features
+from taskmon.features.disk import DiskCache, open_cache
+from taskmon.features.store import FeatureStore, shared_features
+from taskmon.pipeline.engine import SERIAL, Engine, run_trials
 from taskmon.pipeline.models import MODELS_FILE, prepare_models_dir, write_models
 from taskmon.pipeline.problems import TrialProblem, load_each
 from taskmon.task.model import DetectorSpec, TaskModel
@@ -130,18 +132,77 @@ class _ProgressBar:
 
 
 def fit_detectors(task: TaskModel, detectors: Sequence[Detector], data: FitData, target_fpr: float,
-                  progress: bool = True, warnings: list[str] | None = None) -> dict[str, Any]:
+                  progress: bool = True, warnings: list[str] | None = None, *, engine: Engine = SERIAL,
+                  cache: DiskCache | None = None) -> dict[str, Any]:
     """Fit and calibrate each detector; returns per-detector statistics for models.json.
 
     Warnings (too few nominal trials for a detector) are logged and, when
-    ``warnings`` is a list, appended to it.
+    ``warnings`` is a list, appended to it. With a disk ``cache`` the shared
+    features are kept between runs; with a parallel ``engine`` as well, the
+    features of every trial are first computed on the engine's workers
+    (:func:`extract_features`) and the detectors then read them.
     """
     stats: dict[str, Any] = {}
+    if cache is not None and (engine.kind == "ray" or engine.local_workers > 1):
+        extract_features(task, detectors, data, cache, engine=engine, progress=progress)
     # one store for the whole run: a shared feature (flow, body, registration) is computed once per trial
-    with shared_features():
+    with shared_features(FeatureStore(disk=cache)):
         for detector in detectors:
             stats[detector.instance_name] = _fit_one(detector, data, target_fpr, progress, warnings)
     return stats
+
+
+@dataclass(frozen=True)
+class _FeatureJob:
+    task: TaskModel
+    features: tuple[str, ...]
+    durations: dict[int, float]
+    cache: DiskCache
+
+
+def extract_features(task: TaskModel, detectors: Sequence[Detector], data: FitData, cache: DiskCache, *,
+                     engine: Engine = SERIAL, progress: bool = False) -> int:
+    """Compute the shared features the detectors read for every trial of ``data`` into the disk ``cache``,
+    one trial per worker of ``engine``; how many trials were done.
+
+    This is the per-trial part of fitting and calibrating (replaying every
+    trial's frames through flow, body projection, registration); the
+    detectors' own passes then read the values from the cache, so the fit is
+    the same as a serial one. A trial that fails here is left to the fit,
+    which reports it as it would have.
+    """
+    names = tuple(dict.fromkeys(n for d in detectors for n in getattr(d, "features", ())))
+    if not names:
+        return 0
+    seen: dict[str, Path] = {}
+    for trial in [*data.nominal_train, *data.labelled_train, *data.calibration]:
+        if trial.path is not None:
+            seen.setdefault(str(trial.path), Path(trial.path))
+    durations = dict(next((d.expected_durations for d in detectors if d.expected_durations), {}))
+    job = _FeatureJob(task, names, durations, cache)
+    done = 0
+    for outcome in run_trials(_features_of, job, list(seen.values()), engine=engine, progress=progress,
+                              desc="features"):
+        done += outcome.problem is None and outcome.result is None
+        if outcome.result is not None:
+            log.debug("%s: features not extracted ahead: %s", outcome.item, outcome.result)
+    return done
+
+
+def _features_of(job: _FeatureJob, path: Path) -> str | None:
+    """One trial's shared features into the disk cache (in a worker); None, or why it failed."""
+    from taskmon.detectors.frames import replay_trial
+    from taskmon.trial.layouts import load_trial
+
+    try:
+        trial = load_trial(path)
+        with shared_features(FeatureStore(budget_mb=0, disk=job.cache)):
+            for context in replay_trial(job.task, trial, features=job.features, expected_durations=job.durations):
+                for name in job.features:
+                    context.features.get(name)
+    except Exception as exc:  # noqa: BLE001 - the fit itself reports a trial that fails
+        return f"{type(exc).__name__}: {exc}"
+    return None
 
 
 def _fit_one(detector: Detector, data: FitData, target_fpr: float, progress: bool,
@@ -230,7 +291,8 @@ def detectors_for(task: TaskModel, only: Sequence[str] | None = None) -> tuple[T
 def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
              detectors: Sequence[Detector] | None = None, target_fpr: float = DEFAULT_TARGET_FPR,
              action_predictor: str | None = None, progress: bool = True,
-             data: FitData | None = None, fail_fast: bool = False, force: bool = False) -> FitResult:
+             data: FitData | None = None, fail_fast: bool = False, force: bool = False,
+             engine: Engine = SERIAL, cache: str | Path | bool | None = None) -> FitResult:
     """Fit and calibrate detectors on the trials of ``trials_dir`` and write the models folder ``out``.
 
     ``detectors``: built detectors to fit (default: every detector the task
@@ -240,6 +302,10 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
     :func:`select_trials` (not to load them twice). Notes and warnings are
     logged and returned in the result. A trial that fails to load is left out
     and listed in ``result.data.skipped`` (``fail_fast``: raise instead).
+    ``engine``: where the per-trial feature extraction runs
+    (:mod:`taskmon.pipeline.engine`); ``cache``: the disk feature cache
+    (:func:`taskmon.features.disk.open_cache`: None the default location,
+    ``False`` none; a second fit of the same trials reads its features).
     A non-empty ``out`` is refused unless ``force`` (a models folder of an
     earlier fit is then replaced whole); a run into a folder another run is
     writing is refused (:func:`taskmon.atomic.output_lock`).
@@ -256,7 +322,8 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
     # the folder is built under a temporary name and renamed into place: a fit that fails or is killed
     # leaves the earlier models as they were, and --force leaves no stale file of them
     with output_lock(out, "taskmon fit"), atomic_folder(out, replace=True) as folder:
-        result = _fit_into(task, trials_dir, Path(folder), chosen, data, target_fpr, action_predictor, progress)
+        result = _fit_into(task, trials_dir, Path(folder), chosen, data, target_fpr, action_predictor, progress,
+                           engine, open_cache(cache))
     result.models_path = out / MODELS_FILE
     return result
 
@@ -276,7 +343,8 @@ def refuse_earlier_models(out: Path, force: bool) -> None:
 
 
 def _fit_into(task: TaskModel, trials_dir: str | Path, folder: Path, chosen: Sequence[Detector], data: FitData,
-              target_fpr: float, action_predictor: str | None, progress: bool) -> FitResult:
+              target_fpr: float, action_predictor: str | None, progress: bool, engine: Engine = SERIAL,
+              cache: DiskCache | None = None) -> FitResult:
     notes = list(data.notes)
     warnings: list[str] = []
     for note in data.notes:
@@ -309,7 +377,8 @@ def _fit_into(task: TaskModel, trials_dir: str | Path, folder: Path, chosen: Seq
     log.debug("expected action durations (s): %s", durations)
     for detector in chosen:
         detector.expected_durations = dict(durations)
-    stats = fit_detectors(task, chosen, data, target_fpr, progress=progress, warnings=warnings)
+    stats = fit_detectors(task, chosen, data, target_fpr, progress=progress, warnings=warnings, engine=engine,
+                          cache=cache)
     statistics = fit_statistics(trials_dir, data, target_fpr, stats, time.perf_counter() - started)
     path = write_models(folder, task, chosen, fit=statistics, action_predictor=predictor_entry,
                         expected_durations=durations)
