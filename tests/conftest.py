@@ -19,3 +19,9 @@ def real_fixtures() -> Path:
     if not REAL_FIXTURES.is_dir():
         pytest.skip(f"real fixtures not found at {REAL_FIXTURES}")
     return REAL_FIXTURES
+
+
+@pytest.fixture(autouse=True)
+def _feature_cache_in_tmp(tmp_path_factory, monkeypatch):
+    """Every test's disk feature cache is a fresh folder of its own, never the user's cache folder."""
+    monkeypatch.setenv("TASKMON_CACHE_DIR", str(tmp_path_factory.mktemp("feature_cache")))

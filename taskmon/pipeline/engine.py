@@ -206,9 +206,10 @@ def _run_pool(work: Callable[[Any, Any], Any], shared: Any, items: list[Any], wo
                 result, problem = future.result()
                 _submit(pool, pending, queue, work, fail_fast, name_of)
                 yield Outcome(index, items[index], result, problem)
-    except BaseException:
+    except BaseException:  # an error with fail_fast, Ctrl-C, or the consumer stopped: stop the workers
+        processes = list((getattr(pool, "_processes", None) or {}).values())
         pool.shutdown(wait=False, cancel_futures=True)
-        for process in list(getattr(pool, "_processes", {}).values()):
+        for process in processes:
             process.terminate()
         raise
     pool.shutdown(wait=True)
