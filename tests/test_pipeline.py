@@ -161,7 +161,9 @@ def test_fit_task_and_evaluate_task_give_the_metrics_of_the_cli(simulated, capsy
     for key in cli_scores.files:
         np.testing.assert_array_equal(cli_scores[key], api_scores[key])
     assert sorted(p.name for p in (simulated / "api_eval").iterdir()) == ["metrics.json", "pr.svg", "roc.svg",
-                                                                         "scores.npz"]  # no temporary files left
+                                                                         "scores.npz", "trials"]  # no temporaries
+    # the per-trial score files the metrics were computed from (issue 17), and nothing else
+    assert sorted(p.suffix for p in (simulated / "api_eval" / "trials").iterdir()) == [".json"] + [".scores"] * 4
 
 
 def test_demo_imports_no_other_cli_module():
