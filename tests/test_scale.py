@@ -243,3 +243,30 @@ def test_ray_engine_on_a_local_instance_gives_the_metrics_of_the_local_pool(sim,
     pooled = _eval(sim, tmp_path / "pooled", "--workers", "2")
     on_ray = _eval(sim, tmp_path / "ray", "--engine", "ray", "--workers", "2")
     assert on_ray == pooled
+
+
+# -- fit: features extracted on workers into the disk cache ---------------------------------------------
+def _thresholds(models: Path) -> dict:
+    out = {}
+    for entry in json.loads((models / "models.json").read_text())["detectors"]:
+        out[entry["name"]] = json.loads((models / entry["dir"] / "detector.json").read_text())["calibration"]
+    return out
+
+
+def test_fit_on_workers_with_the_disk_cache_gives_the_thresholds_of_a_serial_fit(sim, tmp_path):
+    pytest.importorskip("cv2")
+    detectors = "camera_residual,body_residual"
+    base = ["fit", "--task", "bookshelf_place", "--trials", str(sim / "data"), "--detectors", detectors, "--quiet"]
+    assert main([*base, "--out", str(tmp_path / "serial"), "--workers", "1", "--no-cache"]) == 0
+    cache = tmp_path / "cache"
+    assert main([*base, "--out", str(tmp_path / "pooled"), "--workers", "2", "--cache-dir", str(cache)]) == 0
+    def entries() -> dict[str, int]:  # entry -> inode: a rewritten entry is a new file renamed into place
+        return {str(p): p.stat().st_ino for p in (cache / "features").rglob("*.entry")}
+
+    filled = entries()
+    assert filled  # the workers wrote every trial's shared features
+    assert main([*base, "--out", str(tmp_path / "again"), "--workers", "1", "--cache-dir", str(cache)]) == 0
+    assert entries() == filled  # the second fit read them and wrote none anew
+    serial = _thresholds(tmp_path / "serial")
+    assert serial == _thresholds(tmp_path / "pooled") == _thresholds(tmp_path / "again")
+    assert set(serial) == {"camera_residual", "body_residual"} and all(serial.values())

@@ -177,16 +177,18 @@ def _monitor_all(task: TaskModel, models: Models, paths: Sequence[str | Path], o
     if queued:
         job = _MonitorJob(task, models, html, video, dict(monitor_options))
         finished: dict[int, Monitored] = {}
+        failed: dict[int, TrialProblem] = {}
         for outcome in run_trials(_monitor_in_worker, job, queued, engine=engine, fail_fast=fail_fast,
                                   name_of=lambda item: str(item[0])):
             if outcome.problem is not None:
-                result.failed.append(outcome.problem)
+                failed[outcome.index] = outcome.problem
                 continue
             report, problems = outcome.result
             folder = outcome.item[1]
             result.problems.extend(problems)
             finished[outcome.index] = Monitored(loaded[folder], report, folder)
         result.done.extend(finished[i] for i in sorted(finished))
+        result.failed.extend(failed[i] for i in sorted(failed))
     if (len(result.done) > 1 or result.failed) and html:
         write_index = _renderer("taskmon.report.html", "write_index")
         if write_index is not None:

@@ -172,12 +172,13 @@ def _worker_start(shared: Any) -> None:
     """In each worker: keep the shared inputs, leave Ctrl-C to the parent, one thread per worker."""
     _WORKER_SHARED["shared"] = shared
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    torch = sys.modules.get("torch")
-    if torch is not None:
-        try:
-            torch.set_num_threads(1)
-        except Exception:  # noqa: BLE001 - threads are a speed matter only
-            pass
+    for module, call in (("torch", "set_num_threads"), ("cv2", "setNumThreads")):
+        loaded = sys.modules.get(module)
+        if loaded is not None:
+            try:
+                getattr(loaded, call)(1)
+            except Exception:  # noqa: BLE001 - threads are a speed matter only
+                pass
 
 
 def _worker_call(work: Callable[[Any, Any], Any], item: Any, fail_fast: bool,
