@@ -239,10 +239,18 @@ def test_cache_size_bound_from_the_environment_is_checked(monkeypatch):
 
 # -- Ray -----------------------------------------------------------------------------------------------
 def test_ray_engine_on_a_local_instance_gives_the_metrics_of_the_local_pool(sim, tmp_path):
-    pytest.importorskip("ray")
+    ray = pytest.importorskip("ray")
     pooled = _eval(sim, tmp_path / "pooled", "--workers", "2")
-    on_ray = _eval(sim, tmp_path / "ray", "--engine", "ray", "--workers", "2")
-    assert on_ray == pooled
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # one local instance for the checks below
+    try:
+        on_ray = _eval(sim, tmp_path / "ray", "--engine", "ray")
+        assert on_ray == pooled
+        outcomes = {o.index: o for o in run_trials(_square_or_fail, 100, list(range(5)), engine=Engine("ray"))}
+        assert outcomes[2].result == 104 and outcomes[3].problem.reason == "trial 3: damaged"
+        with pytest.raises(TrialError, match="trial 3: damaged"):
+            list(run_trials(_square_or_fail, 0, list(range(5)), engine=Engine("ray"), fail_fast=True))
+    finally:
+        ray.shutdown()
 
 
 # -- fit: features extracted on workers into the disk cache ---------------------------------------------

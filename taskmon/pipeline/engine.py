@@ -271,7 +271,7 @@ def _run_ray(work: Callable[[Any, Any], Any], shared: Any, items: list[Any], eng
                 try:
                     result, problem = ray.get(ref)
                 except ray.exceptions.RayTaskError as exc:
-                    cause = exc.as_instanceof_cause() if hasattr(exc, "as_instanceof_cause") else exc
+                    cause = getattr(exc, "cause", None) or exc  # the trial's own error, not Ray's wrapper
                     if fail_fast:
                         raise cause from None
                     result, problem = None, TrialProblem(name_of(items[index]), "monitor", reason_of(cause))
