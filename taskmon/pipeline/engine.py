@@ -172,13 +172,14 @@ def _worker_start(shared: Any) -> None:
     """In each worker: keep the shared inputs, leave Ctrl-C to the parent, one thread per worker."""
     _WORKER_SHARED["shared"] = shared
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for module, call in (("torch", "set_num_threads"), ("cv2", "setNumThreads")):
-        loaded = sys.modules.get(module)
-        if loaded is not None:
-            try:
-                getattr(loaded, call)(1)
-            except Exception:  # noqa: BLE001 - threads are a speed matter only
-                pass
+    # torch: one thread, which also keeps a forked worker out of the parent's OpenMP pool (not fork-safe).
+    # Not cv2.setNumThreads: reconfiguring OpenCV's pool joins threads that exist only in the parent (a hang).
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        try:
+            torch.set_num_threads(1)
+        except Exception:  # noqa: BLE001 - threads are a speed matter only
+            pass
 
 
 def _worker_call(work: Callable[[Any, Any], Any], item: Any, fail_fast: bool,
