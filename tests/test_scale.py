@@ -238,9 +238,11 @@ def test_cache_size_bound_from_the_environment_is_checked(monkeypatch):
 
 
 # -- Ray -----------------------------------------------------------------------------------------------
-def test_ray_engine_on_a_local_instance_gives_the_metrics_of_the_local_pool(sim, tmp_path):
+def test_ray_engine_on_a_local_instance_gives_the_metrics_of_the_local_pool(sim, tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
     pooled = _eval(sim, tmp_path / "pooled", "--workers", "2")
+    # Ray's workers import the work function by module: this test module too
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # one local instance for the checks below
     try:
         on_ray = _eval(sim, tmp_path / "ray", "--engine", "ray")
