@@ -42,6 +42,7 @@ COMMANDS = (
     "replay",
     "live",
     "plugins",
+    "cache",
 )
 
 

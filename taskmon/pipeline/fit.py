@@ -37,7 +37,9 @@ from taskmon.detectors import discovery
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
 from taskmon.detectors.discovery import build_detectors
 from taskmon.errors import ModelFileError, PluginError, TaskmonError, TrialError
-from taskmon.features.store import shared_features
+from taskmon.features.disk import DiskCache, open_cache
+from taskmon.features.store import FeatureStore, shared_features
+from taskmon.pipeline.engine import SERIAL, Engine, run_trials
 from taskmon.pipeline.identify import learn_identification, write_identification
 from taskmon.pipeline.models import MODELS_FILE, prepare_models_dir, write_models
 from taskmon.pipeline.problems import TrialProblem, load_each
@@ -153,18 +155,24 @@ def trial_targets(task: TaskModel, detectors: Sequence[Detector],
 
 def fit_detectors(task: TaskModel, detectors: Sequence[Detector], data: FitData, target_fpr: float,
                   progress: bool = True, warnings: list[str] | None = None,
-                  target_trial_fpr: float | None = None) -> dict[str, Any]:
+                  target_trial_fpr: float | None = None, *, engine: Engine = SERIAL,
+                  cache: DiskCache | None = None) -> dict[str, Any]:
     """Fit and calibrate each detector; returns per-detector statistics for models.json.
 
     Warnings (too few nominal trials for a detector, a trial-level target
     the calibration trials cannot resolve) are logged and, when
     ``warnings`` is a list, appended to it. ``target_trial_fpr`` overrides
-    the YAML's trial-level targets (:func:`trial_targets`).
+    the YAML's trial-level targets (:func:`trial_targets`). With a disk
+    ``cache`` the shared features are kept between runs; with a parallel
+    ``engine`` as well, the features of every trial are first computed on the
+    engine's workers (:func:`extract_features`) and the detectors then read them.
     """
     stats: dict[str, Any] = {}
     _, targets = trial_targets(task, detectors, target_trial_fpr)
+    if cache is not None and (engine.kind == "ray" or engine.local_workers > 1):
+        extract_features(task, detectors, data, cache, engine=engine, progress=progress)
     # one store for the whole run: a shared feature (flow, body, registration) is computed once per trial
-    with shared_features():
+    with shared_features(FeatureStore(disk=cache)):
         for detector in detectors:
             stats[detector.instance_name] = _fit_one(detector, data, target_fpr, progress, warnings,
                                                      targets.get(detector.instance_name))
@@ -204,6 +212,59 @@ def calibrate_detector(detector: Detector, data: FitData, target_fpr: float, tar
             if calibration.trial.warning and warnings is not None:
                 warnings.append(calibration.trial.warning)
     return info
+
+
+@dataclass(frozen=True)
+class _FeatureJob:
+    task: TaskModel
+    features: tuple[str, ...]
+    durations: dict[int, float]
+    cache: DiskCache
+
+
+def extract_features(task: TaskModel, detectors: Sequence[Detector], data: FitData, cache: DiskCache, *,
+                     engine: Engine = SERIAL, progress: bool = False) -> int:
+    """Compute the shared features the detectors read for every trial of ``data`` into the disk ``cache``,
+    one trial per worker of ``engine``; how many trials were done.
+
+    This is the per-trial part of fitting and calibrating (replaying every
+    trial's frames through flow, body projection, registration); the
+    detectors' own passes then read the values from the cache, so the fit is
+    the same as a serial one. A trial that fails here is left to the fit,
+    which reports it as it would have.
+    """
+    names = tuple(dict.fromkeys(n for d in detectors for n in getattr(d, "features", ())))
+    if not names:
+        return 0
+    seen: dict[str, Path] = {}
+    for trial in [*data.nominal_train, *data.labelled_train, *data.calibration]:
+        if trial.path is not None:
+            seen.setdefault(str(trial.path), Path(trial.path))
+    durations = dict(next((d.expected_durations for d in detectors if d.expected_durations), {}))
+    job = _FeatureJob(task, names, durations, cache)
+    done = 0
+    for outcome in run_trials(_features_of, job, list(seen.values()), engine=engine, progress=progress,
+                              desc="features"):
+        done += outcome.problem is None and outcome.result is None
+        if outcome.result is not None:
+            log.debug("%s: features not extracted ahead: %s", outcome.item, outcome.result)
+    return done
+
+
+def _features_of(job: _FeatureJob, path: Path) -> str | None:
+    """One trial's shared features into the disk cache (in a worker); None, or why it failed."""
+    from taskmon.detectors.frames import replay_trial
+    from taskmon.trial.layouts import load_trial
+
+    try:
+        trial = load_trial(path)
+        with shared_features(FeatureStore(budget_mb=0, disk=job.cache)):
+            for context in replay_trial(job.task, trial, features=job.features, expected_durations=job.durations):
+                for name in job.features:
+                    context.features.get(name)
+    except Exception as exc:  # noqa: BLE001 - the fit itself reports a trial that fails
+        return f"{type(exc).__name__}: {exc}"
+    return None
 
 
 def _fit_one(detector: Detector, data: FitData, target_fpr: float, progress: bool,
@@ -330,7 +391,8 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
              detectors: Sequence[Detector] | None = None, target_fpr: float = DEFAULT_TARGET_FPR,
              action_predictor: str | None = None, progress: bool = True,
              data: FitData | None = None, fail_fast: bool = False, force: bool = False,
-             target_trial_fpr: float | None = None) -> FitResult:
+             target_trial_fpr: float | None = None, engine: Engine = SERIAL,
+             cache: str | Path | bool | None = None) -> FitResult:
     """Fit and calibrate detectors on the trials of ``trials_dir`` and write the models folder ``out``.
 
     ``detectors``: built detectors to fit (default: every detector the task
@@ -340,6 +402,10 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
     :func:`select_trials` (not to load them twice). Notes and warnings are
     logged and returned in the result. A trial that fails to load is left out
     and listed in ``result.data.skipped`` (``fail_fast``: raise instead).
+    ``engine``: where the per-trial feature extraction runs
+    (:mod:`taskmon.pipeline.engine`); ``cache``: the disk feature cache
+    (:func:`taskmon.features.disk.open_cache`: None the default location,
+    ``False`` none; a second fit of the same trials reads its features).
     A non-empty ``out`` is refused unless ``force`` (a models folder of an
     earlier fit is then replaced whole); a run into a folder another run is
     writing is refused (:func:`taskmon.atomic.output_lock`).
@@ -362,7 +428,7 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
     # leaves the earlier models as they were, and --force leaves no stale file of them
     with output_lock(out, "taskmon fit"), atomic_folder(out, replace=True) as folder:
         result = _fit_into(task, trials_dir, Path(folder), chosen, data, target_fpr, action_predictor, progress,
-                           target_trial_fpr)
+                           target_trial_fpr, engine, open_cache(cache))
     result.models_path = out / MODELS_FILE
     return result
 
@@ -383,7 +449,8 @@ def refuse_earlier_models(out: Path, force: bool) -> None:
 
 def _fit_into(task: TaskModel, trials_dir: str | Path, folder: Path, chosen: Sequence[Detector], data: FitData,
               target_fpr: float, action_predictor: str | None, progress: bool,
-              target_trial_fpr: float | None = None) -> FitResult:
+              target_trial_fpr: float | None = None, engine: Engine = SERIAL,
+              cache: DiskCache | None = None) -> FitResult:
     notes = list(data.notes)
     warnings: list[str] = []
     for note in data.notes:
@@ -417,7 +484,7 @@ def _fit_into(task: TaskModel, trials_dir: str | Path, folder: Path, chosen: Seq
     for detector in chosen:
         detector.expected_durations = dict(durations)
     stats = fit_detectors(task, chosen, data, target_fpr, progress=progress, warnings=warnings,
-                          target_trial_fpr=target_trial_fpr)
+                          target_trial_fpr=target_trial_fpr, engine=engine, cache=cache)
     fusion = fuse_calibration(task, chosen, data, target_trial_fpr, stats, warnings)
     statistics = fit_statistics(trials_dir, data, target_fpr, stats, time.perf_counter() - started,
                                 target_trial_fpr=trial_targets(task, chosen, target_trial_fpr)[0], fusion=fusion)
