@@ -156,6 +156,7 @@ class ActionTally:
         self.confidence_total = 0.0
         self.confidence_count = 0
         self._verdict: ActionVerdict | None = None
+        self.ended = False  # report() was called: the action is over
         self.end_alarm = False  # an end-of-action verdict (clip classifier) alarmed
 
     @property
@@ -226,13 +227,17 @@ class ActionTally:
         return self._verdict
 
     def _held_so_far(self) -> dict[str, Held]:
-        """This action's ``always`` expectations that a running detector checks and that have not fired."""
+        """This action's expectations that a running detector checks and that have not fired.
+
+        While it runs, its ``always`` expectations that held so far; once it
+        has ended (:meth:`report`), every one that held, as a finished check.
+        """
         action = self.task.action_by_id(self.state.id) if self.state.id is not None else None
         if action is None or not self.scored_frames:
             return {}
         violated = self.violated()
-        return {e.name: Held(action=self.name, end=self.end, finished=False) for e in action.expectations
-                if e.when == "always" and e.name in self.reportable and e.name not in violated}
+        return {e.name: Held(action=self.name, end=self.end, finished=self.ended) for e in action.expectations
+                if (self.ended or e.when == "always") and e.name in self.reportable and e.name not in violated}
 
     def violated(self) -> set[str]:
         """Every check name a detector reported while alarming in this action."""
@@ -248,6 +253,7 @@ class ActionTally:
         return self.verdict().verdict if self.failed else NOMINAL
 
     def report(self) -> ActionReport:
+        self.ended = True  # its end-of-action checks are in: what held is negative evidence
         self._verdict = None  # final: use all the evidence
         verdict = self.verdict()
         if not verdict.failed and not self.monitored:

@@ -18,9 +18,12 @@ is a candidate, scored on:
   held halves the mode's score, and the report says so: one of an action
   that already finished (an empty grasp shows at the end of the grasp: if
   that check held, the object was in the gripper: "not empty_grasp:
-  'grasped' held in 'grasp' (ended at 4.10 s)"), or an ``always``
-  expectation of the current action that has held so far (a dropped book
-  shows in the holding force at once);
+  'grasped' held in 'grasp' (ended at 4.10 s)"), the failed action's own
+  expectations once it has ended, or an ``always`` expectation of the
+  current action that has held so far (a dropped book shows in the holding
+  force at once). A mode contradicted by a finished check that held, with no
+  violated expectation of its own (only motion or detector evidence), scores
+  0: the alarm is left unexplained rather than pinned on it;
 - **timing**: ties go to the mode whose evidence came first, then to YAML order.
 
 Pure functions on constructed values, so they can be tested without a monitor.
@@ -75,8 +78,15 @@ def _share(check: CheckEvidence, checks: Sequence[CheckEvidence]) -> float:
 
 
 def rank_failure_modes(allowed: Sequence[FailureMode], fired: Sequence[object],
-                       held: Mapping[str, Held] | None = None) -> list[Candidate]:
-    """Every allowed mode, best first (see the module docstring). ``fired`` are :class:`Fired` records."""
+                       held: Mapping[str, Held] | None = None,
+                       expectations: frozenset[str] | set[str] = frozenset()) -> list[Candidate]:
+    """Every allowed mode, best first (see the module docstring). ``fired`` are :class:`Fired` records.
+
+    ``expectations``: the task's expectation names. A mode one of whose
+    expectations was checked in a finished action and held, and for which no
+    expectation was violated (only motion or detector evidence), is
+    *contradicted*: it scores 0 and is never named on that evidence.
+    """
     held = held or {}
     listing: dict[str, int] = {}
     for mode in allowed:
@@ -113,6 +123,9 @@ def rank_failure_modes(allowed: Sequence[FailureMode], fired: Sequence[object],
         kept = tuple(s for s in mode.signatures if s in held and s not in matched)
         for _ in kept:
             score *= HELD_PENALTY
+        contradicted = any(held[k].finished for k in kept) and not any(m in expectations for m in matched)
+        if contradicted:
+            score = 0.0
         if kept:
             h = held[kept[0]]
             reason = (f"'{kept[0]}' held in '{h.action}' (ended at {h.end:.2f} s)" if h.finished
@@ -125,7 +138,7 @@ def rank_failure_modes(allowed: Sequence[FailureMode], fired: Sequence[object],
         ranked.append(((-score, first, order), candidate))
     ranked.sort(key=lambda pair: pair[0])
     out = [c for _, c in ranked]
-    if len(out) == 1 and out[0].score == 0:
+    if len(out) == 1 and out[0].score == 0 and not any(held[k].finished for k in out[0].held):
         only = out[0]
         out[0] = Candidate(only.mode, 0.0, only.first, (), only.held, "only mode",
                            "the only failure mode possible in this action")

@@ -483,6 +483,9 @@ class Monitor:
         if tally.consequence is not None:
             return  # already the consequence of an earlier lasting failure
         mode = self.task.failure_mode_by_name(verdict)
+        named = next((c for c in tally.verdict().candidates if c.mode.name == verdict), None)
+        if named is not None and named.held:
+            return  # a check it lists held: do not hold the world wrong on contested evidence
         if mode is not None and mode.persists:
             self._lasting = Lasting(mode, tally.name, tally.onset[0])
             self._lasting_key = key
@@ -643,7 +646,9 @@ class Monitor:
         unmonitored = [a for a in self._actions if a.verdict == UNMONITORED]
         verdict, failed_action, onset = NOMINAL, None, None
         if failed:
-            first = min(failed, key=lambda a: a.onset if a.onset is not None else a.end)
+            # the earliest failure a failure mode explains; an unexplained alarm names the trial only alone
+            explained = [a for a in failed if a.verdict != UNKNOWN_FAILURE] or failed
+            first = min(explained, key=lambda a: a.onset if a.onset is not None else a.end)
             verdict, failed_action, onset, confidence = first.verdict, first.name, first.onset, first.confidence
             summary = (f"Failed: {first.verdict} during '{first.name}'"
                        + (f" at {first.onset:.2f} s" if first.onset is not None else "") + ". "
