@@ -8,6 +8,7 @@ same for features and action predictors).
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Mapping
 from importlib.metadata import entry_points
 from typing import Any
@@ -65,6 +66,42 @@ def check_configs(task: TaskModel, extra: Mapping[str, type[Detector]] | None = 
                 continue
             for issue in config_issues(classes[name].config_model, settings, f"feature {name!r}"):
                 problems.append(field_problem(task, ("features", name, *issue.loc), issue.message, issue.at_key))
+    return problems
+
+
+def check_signatures(task: TaskModel, extra: Mapping[str, type[Detector]] | None = None) -> list[Problem]:
+    """Every failure-mode signature that names nothing this task can report, at its line and column.
+
+    A signature may name what a configured detector can put on an alarm
+    (:meth:`Detector.signature_names`: its instance name, the YAML
+    expectations, the built-in duration and order checks, the motion
+    expectation's region checks), or an installed detector plugin the task
+    does not configure yet (naming it is how a failure mode points at a
+    detector one may add). Anything else is a typo that would never match.
+    A detector that cannot be built is left to the config check and to fit.
+    """
+    known: set[str] = set()
+    for spec in task.detectors:
+        try:
+            detector = build_detector(task, spec, extra)
+            known |= set(detector.signature_names())
+        except Exception:  # noqa: BLE001 - a detector that cannot be built is reported elsewhere
+            known.add(spec.instance_name)
+    own = sorted(known)
+    installed = {d.name for d in installed_detectors()} | set(extra or {})
+    known |= installed
+    listing = sorted(known)
+    problems: list[Problem] = []
+    for i, mode in enumerate(task.failure_modes):
+        for j, signature in enumerate(mode.signatures):
+            if signature in known:
+                continue
+            close = difflib.get_close_matches(signature, listing, n=1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            problems.append(field_problem(
+                task, ("failure_modes", i, "signatures", j),
+                f"signature {signature!r} names no expectation, detector or check of this task ({hint}the task's: "
+                f"{', '.join(own) or 'none'}; or an installed detector plugin)"))
     return problems
 
 
