@@ -38,6 +38,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--force", action="store_true",
                    help="replace the models of an earlier fit in MODELS_DIR whole (default: refuse a non-empty folder)")
+    p.add_argument("--strict", action="store_true",
+                   help="an expectation bound that a nominal training trial violates is an error (default: a "
+                        "warning naming the trial, the action and the time); nothing is written")
     p.add_argument("--fail-fast", action="store_true",
                    help="stop at the first trial that fails to load (default: report it, leave it out, fit on the "
                         f"others, and exit with code {EXIT_TRIALS_FAILED})")
@@ -52,13 +55,17 @@ def run(args: argparse.Namespace) -> int:
     only = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else None
     task, detectors = detectors_for(task, only)
     result = fit_task(task, args.trials, args.out, detectors=detectors, target_fpr=args.target_fpr,
-                      action_predictor=args.action_predictor, progress=not args.quiet, fail_fast=args.fail_fast, force=args.force)
+                      action_predictor=args.action_predictor, progress=not args.quiet, fail_fast=args.fail_fast, force=args.force,
+                      strict=args.strict)
     n = len(result.detectors)
     data = result.data
     print(f"fitted {n} detector{'s' if n != 1 else ''} for task {task.task} on "
           f"{len(data.nominal_train)} nominal trials ({len(data.calibration)} for calibration): {result.models_path}")
     for name, s in result.statistics["detectors"].items():
         print(f"  {name:<24} {s['type']:<20} fit {s['fit_s']:8.2f} s  calibrate {s['calibrate_s']:8.2f} s")
+    if result.violations:
+        print(f"  {len(result.violations)} expectation bound(s) broken by nominal training trials (warnings above; "
+              f"--strict makes them errors)")
     if data.skipped:
         total = len(data.skipped) + len({id(t) for t in data.labelled_train + data.calibration})
         print(summary_line(data.skipped, total))

@@ -35,10 +35,13 @@ from taskmon.atomic import atomic_folder, output_lock
 from taskmon.detectors import discovery
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
 from taskmon.detectors.discovery import build_detectors
-from taskmon.errors import ModelFileError, PluginError, TaskmonError, TrialError
+from taskmon.detectors.frames import needs_frames, replay_trial
+from taskmon.detectors.score import Score
+from taskmon.errors import ModelFileError, PluginError, Problem, TaskModelError, TaskmonError, TrialError
 from taskmon.features.store import shared_features
 from taskmon.pipeline.models import MODELS_FILE, prepare_models_dir, write_models
 from taskmon.pipeline.problems import TrialProblem, load_each
+from taskmon.task.loading import field_problem
 from taskmon.task.model import DetectorSpec, TaskModel
 from taskmon.tracking.durations import expected_durations
 from taskmon.trial.layouts import find_trials, read_split
@@ -58,6 +61,24 @@ class FitData:
     skipped: list[TrialProblem] = field(default_factory=list)  # trials that failed to load, left out
 
 
+@dataclass(frozen=True)
+class NominalViolation:
+    """A YAML expectation that a nominal training trial breaks: its bound contradicts the data."""
+
+    trial: str
+    action: str
+    expectation: str
+    trial_time: float  # seconds since the trial started
+    sentence: str  # the detector's words ("expectation 'x': fz 1.20 N, expected above 1.80 N at t=...")
+    bound: float | None = None  # the bound it broke
+
+    def message(self) -> str:
+        if self.sentence:  # names the expectation, the value, the bound, the time and the action
+            return f"nominal training trial {self.trial} breaks a bound: {self.sentence}"
+        return (f"nominal training trial {self.trial} violates expectation {self.expectation!r} in action "
+                f"{self.action!r} at t={self.trial_time:.2f} s")
+
+
 @dataclass
 class FitResult:
     """What :func:`fit_task` wrote and learned."""
@@ -69,6 +90,7 @@ class FitResult:
     data: FitData
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    violations: list[NominalViolation] = field(default_factory=list)  # bounds broken by nominal training trials
 
     @property
     def folder(self) -> Path:
@@ -195,6 +217,63 @@ def fit_statistics(trials_dir: str | Path, data: FitData, target_fpr: float, sta
     }
 
 
+def nominal_violations(task: TaskModel, detectors: Sequence[Detector], trials: Sequence[Trial]
+                       ) -> list[NominalViolation]:
+    """Every YAML expectation a nominal trial violates, first occurrence per (trial, expectation).
+
+    The fitted detectors that can report a YAML expectation by name (their
+    :meth:`~taskmon.detectors.contract.Detector.signature_names`) replay each
+    trial as the monitor would (per frame, at each action's end, at the
+    trial's end); each violation item (``Score.details.items``) that names a
+    YAML expectation is a bound the nominal data contradicts.
+    """
+    yaml_names = {e.name for a in task.actions for e in a.expectations}
+    checkers = [d for d in detectors if yaml_names & set(d.signature_names())]
+    found: dict[tuple[str, str], NominalViolation] = {}
+
+    def collect(trial: Trial, raw: Score | float | None) -> None:
+        if not isinstance(raw, Score):
+            return
+        for item in raw.details.items:
+            name = item.get("expectation")
+            if name in yaml_names and (trial.name, name) not in found:
+                found[(trial.name, name)] = NominalViolation(
+                    trial=trial.name, action=str(item.get("action", "?")), expectation=name,
+                    trial_time=float(item.get("trial_time", float("nan"))),
+                    sentence=str(item.get("sentence", "")), bound=item.get("bound"))
+
+    for detector in checkers:
+        for trial in trials:
+            last = None
+            for context in replay_trial(task, trial, features=detector.features,
+                                        expected_durations=detector.expected_durations,
+                                        with_frames=needs_frames([detector]), on_start=detector.reset):
+                if last is not None and last.action.id is not None and last.action.id != context.action.id:
+                    collect(trial, detector.action_ended(last.action, last))
+                collect(trial, detector.score_frame(context))
+                last = context
+            if last is not None and last.action.id is not None:
+                collect(trial, detector.action_ended(last.action, last))
+            collect(trial, detector.trial_ended(last))
+            detector.reset()
+    order = {(t.name, e): k for k, t in enumerate(trials) for e in yaml_names}
+    return sorted(found.values(), key=lambda v: (order.get((v.trial, v.expectation), 0), v.trial_time))
+
+
+def violation_problems(task: TaskModel, violations: Sequence[NominalViolation]) -> list[Problem]:
+    """Each violation as a problem at the broken bound's line in the task YAML (for ``fit --strict``)."""
+    where = {e.name: (("actions", i, "expectations", j), e)
+             for i, a in enumerate(task.actions) for j, e in enumerate(a.expectations)}
+    problems = []
+    for v in violations:
+        path, expectation = where.get(v.expectation, (("actions",), None))
+        if expectation is not None and v.bound is not None:
+            key = "above" if expectation.above is not None and v.bound == expectation.above else "below"
+            path = (*path, key) if getattr(expectation, key) is not None else path
+        problems.append(field_problem(task, path, v.message()))
+    return problems
+
+
 def with_installed_detectors(task: TaskModel, names: Sequence[str]) -> TaskModel:
     """The task, with each of ``names`` that it does not configure added as an installed plugin's defaults.
 
@@ -230,7 +309,8 @@ def detectors_for(task: TaskModel, only: Sequence[str] | None = None) -> tuple[T
 def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
              detectors: Sequence[Detector] | None = None, target_fpr: float = DEFAULT_TARGET_FPR,
              action_predictor: str | None = None, progress: bool = True,
-             data: FitData | None = None, fail_fast: bool = False, force: bool = False) -> FitResult:
+             data: FitData | None = None, fail_fast: bool = False, force: bool = False,
+             strict: bool = False) -> FitResult:
     """Fit and calibrate detectors on the trials of ``trials_dir`` and write the models folder ``out``.
 
     ``detectors``: built detectors to fit (default: every detector the task
@@ -243,6 +323,11 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
     A non-empty ``out`` is refused unless ``force`` (a models folder of an
     earlier fit is then replaced whole); a run into a folder another run is
     writing is refused (:func:`taskmon.atomic.output_lock`).
+
+    Each YAML expectation a nominal training trial violates is a warning
+    naming the trial, the action and the time (``result.violations``);
+    ``strict`` makes them a :class:`TaskModelError` at the expectations'
+    lines, and nothing is written.
     """
     if not 0.0 <= target_fpr < 1.0:
         raise TaskmonError(f"target_fpr must be in [0, 1), got {target_fpr}")
@@ -256,7 +341,8 @@ def fit_task(task: TaskModel, trials_dir: str | Path, out: str | Path, *,
     # the folder is built under a temporary name and renamed into place: a fit that fails or is killed
     # leaves the earlier models as they were, and --force leaves no stale file of them
     with output_lock(out, "taskmon fit"), atomic_folder(out, replace=True) as folder:
-        result = _fit_into(task, trials_dir, Path(folder), chosen, data, target_fpr, action_predictor, progress)
+        result = _fit_into(task, trials_dir, Path(folder), chosen, data, target_fpr, action_predictor, progress,
+                           strict)
     result.models_path = out / MODELS_FILE
     return result
 
@@ -276,7 +362,7 @@ def refuse_earlier_models(out: Path, force: bool) -> None:
 
 
 def _fit_into(task: TaskModel, trials_dir: str | Path, folder: Path, chosen: Sequence[Detector], data: FitData,
-              target_fpr: float, action_predictor: str | None, progress: bool) -> FitResult:
+              target_fpr: float, action_predictor: str | None, progress: bool, strict: bool = False) -> FitResult:
     notes = list(data.notes)
     warnings: list[str] = []
     for note in data.notes:
@@ -310,8 +396,14 @@ def _fit_into(task: TaskModel, trials_dir: str | Path, folder: Path, chosen: Seq
     for detector in chosen:
         detector.expected_durations = dict(durations)
     stats = fit_detectors(task, chosen, data, target_fpr, progress=progress, warnings=warnings)
+    violations = nominal_violations(task, chosen, data.nominal_train)
+    if violations and strict:
+        raise TaskModelError("", violation_problems(task, violations))
+    for violation in violations:
+        log.warning(violation.message())
+        warnings.append(violation.message())
     statistics = fit_statistics(trials_dir, data, target_fpr, stats, time.perf_counter() - started)
     path = write_models(folder, task, chosen, fit=statistics, action_predictor=predictor_entry,
                         expected_durations=durations)
     return FitResult(models_path=path, detectors=chosen, statistics=statistics, expected_durations=durations,
-                     data=data, notes=notes, warnings=warnings)
+                     data=data, notes=notes, warnings=warnings, violations=violations)
