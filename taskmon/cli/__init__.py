@@ -34,6 +34,7 @@ COMMANDS = (
     "fit",
     "monitor",
     "eval",
+    "init",
     "validate",
     "schema",
     "info",

@@ -1,0 +1,597 @@
+"""Draft a task YAML from recorded nominal trials: what ``taskmon init`` writes.
+
+A roboticist bringing a new robot has nominal recordings and a URDF; this
+module measures from the recordings what a task YAML states, so that the
+draft validates, fits and evaluates as written, and every number in it says
+where it came from:
+
+- **actions** in the order they ran (ids from ``robot_actions.npy``; names
+  from an ``actions.json`` beside the trial or at the dataset root, else from
+  the bundled task named in ``task_info.json``, else ``action_<id>``), the
+  action graph of the transitions seen, duration bounds at the nominal
+  extremes plus a margin (:data:`DURATION_MARGIN`);
+- per action, **signal expectations** the nominal data supports: the gripper
+  state when every trial holds it through the action (``always``) or reaches
+  it (``eventually``); tared force / torque levels on the axis that best
+  separates the action from another one (the bound half-way between the
+  action's nominal extreme and the other action's); every bound sits outside
+  every nominal reading;
+- the **robot** block: the URDF (``--urdf``, else ``robot.urdf`` at the
+  dataset root, else the bundled robot named in ``task_info.json``), its root
+  link as base frame, an end-effector frame by name, the camera from
+  ``camera_info.json``;
+- **object ROIs** from the objects ``object_boxes.json`` boxes during each
+  action, **camera motion** static / moving per action from the camera poses
+  (``camera_matrix.npy``, else the URDF's kinematics), scene motion left to
+  the ``motion_expectation`` detector, which learns it;
+- **failure-mode stubs** as comments, for the user to fill in.
+
+Trials: a dataset folder (its ``train`` split when ``split.json`` exists;
+failed trials left out), or with a bag ``mapping`` every ROS bag in the
+folder (:func:`taskmon.trial.bags.import_bag`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from taskmon.errors import TaskmonError, TrialError
+from taskmon.robot.model import BUNDLED_DIR, RobotModel
+from taskmon.task.loading import load_task, parse_task
+from taskmon.task.model import TaskModel
+from taskmon.tracking.durations import action_lengths
+from taskmon.trial.checks import has_modality
+from taskmon.trial.layouts import find_trials, load_trial, read_split
+from taskmon.trial.trial import WRENCH, WRENCH_AXES, Trial
+
+#: Duration bounds: the nominal extremes widened by this fraction (min shrunk, max grown).
+DURATION_MARGIN = 0.25
+#: Gripper held "through" an action when every trial settles on the state within this fraction of the action.
+HOLD_FRACTION = 0.2
+#: A force (N) or torque (N m) gap between two actions' nominal ranges smaller than this separates nothing.
+MIN_FORCE_GAP = 1.0
+MIN_TORQUE_GAP = 0.1
+#: Camera motion within an action below these counts as static (m, degrees).
+STATIC_TRANSLATION_M = 0.002
+STATIC_ROTATION_DEG = 0.2
+#: Object ROI margin as a fraction of the image width.
+ROI_MARGIN_FRACTION = 0.04
+#: Frames an alarm must last before the fused verdict (``fusion.min_duration_s``).
+PERSISTENCE_FRAMES = 4.5
+#: Nominal trials the motion expectation detector wants (docs/motion.md).
+MOTION_TRIALS = 12
+#: An object counts as seen in an action when boxed in this fraction of its frames, in every trial.
+SEEN_FRACTION = 0.5
+
+_GRIPPER_STATES = {-0.5: ("open", None, -0.25), 0.0: ("partly_closed", -0.25, 0.25), 0.5: ("closed", 0.25, None)}
+_EE_NAMES = ("end_effector", "ee_link", "tool0", "tcp", "gripper_link", "hand", "panda_hand", "ee", "wrist_3_link")
+_NAME = re.compile(r"[^A-Za-z0-9_\-]+")
+
+
+@dataclass
+class Draft:
+    """A drafted task YAML and what was decided on the way."""
+
+    text: str
+    task: TaskModel
+    trials: int
+    notes: list[str] = field(default_factory=list)
+
+
+def _name(text: str, fallback: str) -> str:
+    cleaned = _NAME.sub("_", str(text)).strip("_-")
+    if not cleaned or not cleaned[0].isalpha():
+        cleaned = f"{fallback}_{cleaned}" if cleaned else fallback
+    return cleaned
+
+
+def _floor(x: float, digits: int = 2) -> float:
+    return math.floor(x * 10 ** digits) / 10 ** digits
+
+
+def _ceil(x: float, digits: int = 2) -> float:
+    return math.ceil(x * 10 ** digits) / 10 ** digits
+
+
+def _num(x: float) -> str:
+    text = f"{x:.2f}".rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
+# -- reading the trials -------------------------------------------------------------------------------------
+def read_nominal_trials(folder: str | Path, mapping: str | Path | None = None) -> tuple[list[Trial], list[str]]:
+    """The nominal trials to draft from, and notes on what was left out."""
+    folder = Path(folder)
+    notes: list[str] = []
+    if mapping is not None:
+        from taskmon.trial.bags import import_bag, load_mapping
+
+        spec = load_mapping(mapping)
+        if not folder.is_dir():
+            raise TrialError(f"{folder}: no such folder of bags")
+        bags = sorted(p for p in folder.iterdir()
+                      if p.suffix in (".bag", ".mcap", ".db3") or (p.is_dir() and (p / "metadata.yaml").exists()))
+        if not bags:
+            raise TrialError(f"{folder}: no ROS bag in it (.bag files, or ROS 2 bag folders with metadata.yaml)")
+        trials = []
+        for bag in bags:
+            trial = import_bag(bag, spec).trial
+            trial.name = bag.stem
+            trial.path = bag
+            trials.append(trial)
+        notes.append(f"{len(trials)} bags read through {mapping}; a bag has no outcome, each is taken as nominal")
+        return trials, notes
+    split = "train" if read_split(folder) is not None else None
+    trials = [load_trial(p) for p in find_trials(folder, split)]
+    if split:
+        notes.append(f"the 'train' split of {folder / 'split.json'}: {len(trials)} trials")
+    failed = [t.name for t in trials if t.labels.is_nominal is False]
+    if failed:
+        notes.append(f"{len(failed)} failed trials left out (e.g. {failed[0]})")
+    trials = [t for t in trials if t.labels.is_nominal is not False]
+    if not trials:
+        raise TrialError(f"{folder}: no nominal trial to draft a task from")
+    return trials, notes
+
+
+def _json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise TrialError(f"{path}: not readable JSON ({exc})") from None
+
+
+def _trial_info(trial: Trial) -> dict[str, Any]:
+    if trial.path is not None and trial.path.is_dir():
+        info = _json(trial.path / "task_info.json")
+        if isinstance(info, dict):
+            return info
+    return {"task": trial.task, "robot": trial.robot}
+
+
+def _actions_json(data: Any, path: Path) -> dict[int, str]:
+    try:
+        if isinstance(data, dict):
+            return {int(k): str(v) for k, v in data.items()}
+        if isinstance(data, list):
+            return {int(item["id"]): str(item["name"]) for item in data}
+    except (KeyError, TypeError, ValueError):
+        pass
+    raise TrialError(f"{path}: expected {{\"<id>\": \"<name>\"}} or [{{\"id\": 0, \"name\": \"...\"}}]")
+
+
+def action_names(folder: Path, trials: Sequence[Trial]) -> tuple[dict[int, str], str]:
+    """Action id -> name, and where the names came from."""
+    for where in [*(t.path for t in trials if t.path is not None and t.path.is_dir()), folder]:
+        path = where / "actions.json"
+        data = _json(path)
+        if data is not None:
+            return _actions_json(data, path), str(path)
+    task = _trial_info(trials[0]).get("task")
+    if task:
+        try:
+            bundled = load_task(str(task))
+        except TaskmonError:
+            bundled = None
+        if bundled is not None:
+            return {a.id: a.name for a in bundled.actions}, f"the actions of the bundled task {task!r} (task_info.json)"
+    return {}, "no names in the data (no actions.json, no bundled task in task_info.json)"
+
+
+# -- measuring ----------------------------------------------------------------------------------------------
+@dataclass
+class _Segment:
+    trial: Trial
+    start: int
+    end: int  # inclusive
+
+    @property
+    def times(self) -> np.ndarray:
+        return self.trial.frame_times[self.start:self.end + 1] - self.trial.frame_times[self.start]
+
+
+def _segments(trials: Sequence[Trial]) -> tuple[list[int], dict[int, list[_Segment]], set[tuple[int, int]],
+                                                 list[int], list[int]]:
+    order: list[int] = []
+    segments: dict[int, list[_Segment]] = {}
+    edges: set[tuple[int, int]] = set()
+    starts: list[int] = []
+    ends: list[int] = []
+    for trial in trials:
+        runs = trial.action_segments()
+        if not runs:
+            continue
+        for k, (action_id, start, end) in enumerate(runs):
+            if action_id not in segments:
+                order.append(action_id)
+                segments[action_id] = []
+            segments[action_id].append(_Segment(trial, start, end))
+            if k:
+                edges.add((runs[k - 1][0], action_id))
+        starts.append(runs[0][0])
+        ends.append(runs[-1][0])
+    return order, segments, edges, starts, ends
+
+
+def _gripper_expectation(name: str, segments: list[_Segment], fps: float) -> list[str]:
+    """YAML lines of the gripper expectation an action's nominal segments support (or none)."""
+    finals: set[float] = set()
+    settles: list[float] = []
+    durations: list[float] = []
+    for seg in segments:
+        values = seg.trial.per_frame("gripper")
+        if values is None:
+            return []
+        g = np.asarray(values[seg.start:seg.end + 1, 0], dtype=np.float64)
+        if not np.all(np.isfinite(g)):
+            return []
+        final = float(np.round(g[-1] * 2) / 2)
+        if final not in _GRIPPER_STATES:
+            return []
+        finals.add(final)
+        off = np.flatnonzero(np.abs(g - final) > 0.1)
+        times = seg.times
+        settles.append(float(times[off[-1] + 1]) if len(off) else 0.0)
+        durations.append(float(times[-1]) + 1.0 / fps)
+    if len(finals) != 1:
+        return []
+    state = finals.pop()
+    word, above, below = _GRIPPER_STATES[state]
+    n = len(segments)
+    bounds = []
+    if above is not None:
+        bounds.append(f"above: {above}")
+    if below is not None:
+        bounds.append(f"below: {below}")
+    band = "  # gripper state -0.5 open, 0 partly closed, +0.5 closed: half way to the next state"
+    settle = max(settles)
+    if settle <= HOLD_FRACTION * min(durations):
+        lines = [f"      - name: {name}_gripper_{word}",
+                 "        signal: gripper",
+                 *(f"        {b}{band if i == 0 else ''}" for i, b in enumerate(bounds))]
+        if settle > 0:
+            after = _ceil(settle + 1.0 / fps)
+            lines.append(f"        after_s: {_num(after)}  # latest settling over {n} nominal trials "
+                         f"({settle:.3f} s) plus one frame")
+        lines.append(f"        description: The gripper stays {word.replace('_', ' ')} ({n} of {n} nominal trials).")
+        return lines
+    within = _ceil((settle + 1.0 / fps) * (1 + DURATION_MARGIN))
+    return [f"      - name: {name}_gripper_becomes_{word}",
+            "        signal: gripper",
+            *(f"        {b}{band if i == 0 else ''}" for i, b in enumerate(bounds)),
+            "        when: eventually",
+            f"        within_s: {_num(within)}  # latest time it got there over {n} nominal trials ({settle:.3f} s) "
+            f"plus one frame, plus {DURATION_MARGIN:.0%}",
+            f"        description: The gripper becomes {word.replace('_', ' ')} ({n} of {n} nominal trials)."]
+
+
+def _tared_wrench(trial: Trial) -> np.ndarray | None:
+    values = trial.per_frame(WRENCH)
+    if values is None:
+        return None
+    values = np.asarray(values, dtype=np.float64)
+    finite = np.flatnonzero(np.all(np.isfinite(values), axis=1))
+    if not len(finite):
+        return None
+    return values - values[finite[0]]
+
+
+def _wrench_ranges(order: list[int], segments: dict[int, list[_Segment]]) -> dict[int, np.ndarray] | None:
+    """Per action, (6, 2) min and max of each tared wrench axis over every nominal frame (None: no wrench)."""
+    tared: dict[str, np.ndarray | None] = {}
+    out: dict[int, np.ndarray] = {}
+    for action_id in order:
+        lo = np.full(6, np.inf)
+        hi = np.full(6, -np.inf)
+        for seg in segments[action_id]:
+            if seg.trial.name not in tared:
+                tared[seg.trial.name] = _tared_wrench(seg.trial)
+            values = tared[seg.trial.name]
+            if values is None:
+                return None
+            part = values[seg.start:seg.end + 1]
+            part = part[np.all(np.isfinite(part), axis=1)]
+            if len(part):
+                lo = np.minimum(lo, part.min(axis=0))
+                hi = np.maximum(hi, part.max(axis=0))
+        out[action_id] = np.stack([lo, hi], axis=1)
+    return out
+
+
+def _wrench_expectations(action_id: int, name: str, names: dict[int, str], ranges: dict[int, np.ndarray],
+                         n: int) -> list[str]:
+    """At most one 'above' and one 'below' tared wrench bound: the axis that best separates the action."""
+    mine = ranges[action_id]
+    lines: list[str] = []
+    for direction in ("above", "below"):
+        best: tuple[float, int, int] | None = None  # (nearest gap relative to the minimum, axis, other action)
+        for axis in range(6):
+            minimum = MIN_FORCE_GAP if axis < 3 else MIN_TORQUE_GAP
+            lo, hi = mine[axis]
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                continue
+            gaps = [(lo - r[axis][1] if direction == "above" else r[axis][0] - hi, other)
+                    for other, r in ranges.items() if other != action_id]
+            gaps = [(gap, other) for gap, other in gaps if math.isfinite(gap) and gap >= minimum]
+            if not gaps:
+                continue
+            nearest, other = min(gaps)  # the nearest action on that side sets the bound
+            if best is None or nearest / minimum > best[0]:
+                best = (nearest / minimum, axis, other)
+        if best is None:
+            continue
+        _, axis, other = best
+        lo, hi = mine[axis]
+        unit = "N" if axis < 3 else "N m"
+        signal = f"wrench.{WRENCH_AXES[axis]}"
+        if direction == "above":
+            their = ranges[other][axis][1]
+            bound = _floor(lo - (lo - their) / 2)
+            origin = (f"min over {n} nominal trials ({lo:.2f} {unit}) minus half the gap to '{names[other]}' "
+                      f"(max {their:.2f} {unit})")
+        else:
+            their = ranges[other][axis][0]
+            bound = _ceil(hi + (their - hi) / 2)
+            origin = (f"max over {n} nominal trials ({hi:.2f} {unit}) plus half the gap to '{names[other]}' "
+                      f"(min {their:.2f} {unit})")
+        word = "high" if direction == "above" else "low"
+        lines += [f"      - name: {name}_{WRENCH_AXES[axis]}_{word}",
+                  f"        signal: {signal}",
+                  f"        {direction}: {_num(bound)}  # {origin}",
+                  "        tare: true  # minus the reading at the trial start (a force-torque sensor's bias)",
+                  f"        description: Tared {signal} stays {direction} {_num(bound)} {unit}, as in every nominal "
+                  f"trial and unlike '{names[other]}'."]
+    return lines
+
+
+def _camera_motion(segments: list[_Segment], robot: RobotModel | None, camera_frame: str | None) -> str | None:
+    """'static', 'moving' or 'any' from the camera poses over the action's nominal segments (None: unknown)."""
+    verdicts: set[bool] = set()
+    for seg in segments:
+        poses = seg.trial.camera_poses
+        if poses is not None:
+            poses = poses[seg.start:seg.end + 1]
+        elif robot is not None and camera_frame and seg.trial.joint_names:
+            joints = seg.trial.per_frame("joint_positions")
+            if joints is None:
+                return None
+            qs = robot.configurations(joints[seg.start:seg.end + 1], seg.trial.joint_names)
+            poses = robot.camera_trajectory(qs, camera_frame)
+        else:
+            return None
+        first = poses[0]
+        moved = np.linalg.norm(poses[:, :3, 3] - first[:3, 3], axis=1).max()
+        rel = np.einsum("ij,tjk->tik", first[:3, :3].T, poses[:, :3, :3])
+        cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)
+        turned = float(np.degrees(np.arccos(cos)).max())
+        verdicts.add(moved > STATIC_TRANSLATION_M or turned > STATIC_ROTATION_DEG)
+    if verdicts == {False}:
+        return "static"
+    if verdicts == {True}:
+        return "moving"
+    return "any"
+
+
+def _seen_objects(segments: list[_Segment]) -> list[str]:
+    common: set[str] | None = None
+    for seg in segments:
+        seen = set()
+        for obj, boxes in seg.trial.object_boxes.items():
+            part = np.asarray(boxes[seg.start:seg.end + 1], dtype=np.float64)
+            if len(part) and np.mean(np.all(np.isfinite(part), axis=1)) >= SEEN_FRACTION:
+                seen.add(obj)
+        common = seen if common is None else common & seen
+    return sorted(common or [])
+
+
+# -- the robot ------------------------------------------------------------------------------------------------
+def _urdf_file(spec: str, out_dir: Path) -> Path:
+    if spec.startswith("bundled:"):
+        return BUNDLED_DIR / f"{spec.split(':', 1)[1]}.urdf"
+    path = Path(spec)
+    return path if path.is_absolute() else out_dir / path
+
+
+def _root_link(urdf: Path) -> str | None:
+    try:
+        root = ET.parse(urdf).getroot()
+    except (ET.ParseError, OSError):
+        return None
+    links = [link.get("name") for link in root.findall("link")]
+    children = {j.find("child").get("link") for j in root.findall("joint") if j.find("child") is not None}
+    roots = [name for name in links if name not in children and name != "world"]
+    return roots[0] if roots else None
+
+
+def _end_effector(robot: RobotModel) -> str | None:
+    frames = [f.name for f in robot.model.frames]
+    for candidate in _EE_NAMES:
+        if candidate in frames:
+            return candidate
+    matches = [f for f in frames if any(k in f.lower() for k in ("end_effector", "tool", "tcp", "hand"))]
+    return matches[0] if matches else None
+
+
+def _robot_spec(folder: Path, trials: Sequence[Trial], urdf: str | Path | None, out_dir: Path) -> tuple[str, str]:
+    """The ``robot.urdf`` value (relative to the task file) and where it came from."""
+    if urdf is not None:
+        path = Path(urdf).resolve()
+        if not path.exists():
+            raise TaskmonError(f"--urdf {urdf}: no such file")
+        return _relative(path, out_dir), "from --urdf"
+    if (folder / "robot.urdf").exists():
+        return _relative((folder / "robot.urdf").resolve(), out_dir), "robot.urdf at the dataset root"
+    robot = _trial_info(trials[0]).get("robot")
+    if robot and (BUNDLED_DIR / f"{robot}.urdf").exists():
+        return f"bundled:{robot}", f"the bundled robot named in task_info.json ({robot})"
+    raise TaskmonError(f"{folder}: no URDF: pass --urdf PATH, put robot.urdf at the dataset root, or name a "
+                       f"bundled robot in task_info.json (bundled: "
+                       f"{', '.join(sorted(p.stem for p in BUNDLED_DIR.glob('*.urdf')))})")
+
+
+def _relative(path: Path, out_dir: Path) -> str:
+    import os
+
+    try:
+        return os.path.relpath(path, out_dir.resolve())
+    except ValueError:  # another drive
+        return str(path)
+
+
+# -- the draft ------------------------------------------------------------------------------------------------
+def draft_task(trials_dir: str | Path, out: str | Path, *, mapping: str | Path | None = None,
+               urdf: str | Path | None = None, task_name: str | None = None) -> Draft:
+    """Draft a task YAML (to be written at ``out``) from the nominal trials of ``trials_dir``."""
+    folder = Path(trials_dir)
+    out = Path(out)
+    out_dir = out.parent if str(out.parent) else Path(".")
+    trials, notes = read_nominal_trials(folder, mapping)
+    timed = [t for t in trials if t.actions is not None and len(t.actions)]
+    if not timed:
+        raise TrialError(f"{folder}: no trial has an action timeline (robot_actions.npy, or the mapping's "
+                         f"'action' topic); init needs to know which action each frame belongs to")
+    if len(timed) < len(trials):
+        notes.append(f"{len(trials) - len(timed)} trials without an action timeline left out")
+    trials = timed
+    n = len(trials)
+    order, segments, edges, starts, ends = _segments(trials)
+    known_names, names_from = action_names(folder, trials)
+    names = {i: _name(known_names.get(i, f"action_{i}"), "action") for i in order}
+    if len(set(names.values())) < len(names):  # a name given to two ids: keep them apart
+        names = {i: f"{names[i]}_{i}" for i in order}
+    fps = float(np.median([t.fps for t in trials if math.isfinite(t.fps)]))
+    modalities = [m for m in ("video", "joints", "wrench", "gripper", "tactile", "human_actions")
+                  if all(has_modality(t, m) for t in trials)]
+    info = _trial_info(trials[0])
+    name = _name(task_name or info.get("task") or folder.name, "task")
+
+    urdf_spec, urdf_from = _robot_spec(folder, trials, urdf, out_dir)
+    robot_model: RobotModel | None = None
+    try:
+        robot_model = RobotModel(_urdf_file(urdf_spec, out_dir))
+    except TaskmonError as exc:
+        raise TaskmonError(f"robot.urdf {urdf_spec} ({urdf_from}): {exc}") from None
+    base = _root_link(robot_model.urdf_path)
+    ee = _end_effector(robot_model)
+    camera_info = next((t.camera_info for t in trials if t.camera_info), None)
+    camera_frame = camera_info.get("camera_frame") if camera_info else None
+    if "video" in modalities and (camera_info is None or not camera_frame):
+        modalities.remove("video")
+        notes.append("the trials have video but no camera_info.json (K, width, height, camera_frame): the draft "
+                     "leaves the video modality out")
+    if not modalities:
+        raise TrialError(f"{folder}: the trials share no modality (video, joints, wrench, gripper, tactile)")
+
+    L: list[str] = [
+        "# Drafted by `taskmon init` from nominal trials; review every line, then `taskmon validate` and `taskmon fit`.",
+        f"# trials: {folder} ({n} nominal trials with an action timeline)",
+        *(f"# {note}" for note in notes),
+        "schema_version: 1",
+        f"task: {name}" + ("  # from --task-name" if task_name else "  # from task_info.json" if info.get("task")
+                           else "  # the dataset folder's name"),
+        f"description: Drafted from {n} nominal trials in {folder.name}.",
+        "robot:",
+        f"  name: {_name(robot_model.name or 'robot', 'robot')}  # the URDF's robot name",
+        f"  urdf: {urdf_spec}  # {urdf_from}",
+    ]
+    if base and robot_model.has_frame(base):
+        L.append(f"  base_frame: {base}  # the URDF's root link")
+    if ee:
+        L.append(f"  end_effector_frame: {ee}  # a frame of the URDF named like an end effector: check it")
+    else:
+        L.append("  # end_effector_frame: no frame of the URDF is named like an end effector; name yours here")
+    if "video" in modalities and camera_info is not None:
+        K = np.asarray(camera_info["K"], dtype=np.float64)
+        L += ["  camera:  # from camera_info.json",
+              f"    frame: {camera_frame}",
+              f"    width: {int(camera_info['width'])}",
+              f"    height: {int(camera_info['height'])}",
+              f"    intrinsics: {{fx: {K[0, 0]:.6g}, fy: {K[1, 1]:.6g}, cx: {K[0, 2]:.6g}, cy: {K[1, 2]:.6g}}}",
+              f"    fps: {fps:.4g}  # median frame rate of the trials"]
+        if not robot_model.has_frame(str(camera_frame)):
+            notes.append(f"camera frame {camera_frame!r} of camera_info.json is not in the URDF")
+    L.append(f"modalities: [{', '.join(modalities)}]  # recorded by every nominal trial")
+    L.append(f"# action names: {names_from}")
+    L.append("actions:")
+
+    durations = action_lengths(trials)
+    ranges = _wrench_ranges(order, segments) if "wrench" in modalities else None
+    width = int(camera_info["width"]) if camera_info else 0
+    for action_id in order:
+        segs = segments[action_id]
+        lengths = durations.get(action_id, [])
+        lo, hi = min(lengths), max(lengths)
+        a = names[action_id]
+        L += [f"  - id: {action_id}  # in robot_actions.npy",
+              f"    name: {a}",
+              f"    # ran {len(segs)} times in {n} nominal trials, {lo:.2f} to {hi:.2f} s",
+              f"    duration: {{min: {_num(_floor(lo * (1 - DURATION_MARGIN)))}, max: "
+              f"{_num(_ceil(hi * (1 + DURATION_MARGIN)))}}}  # nominal min minus {DURATION_MARGIN:.0%}, "
+              f"max plus {DURATION_MARGIN:.0%}"]
+        if "video" in modalities:
+            objects = _seen_objects(segs)
+            if objects:
+                margin = max(1, round(ROI_MARGIN_FRACTION * width))
+                L.append(f"    rois:  # objects object_boxes.json boxes in at least {SEEN_FRACTION:.0%} of this "
+                         f"action's frames in every nominal trial; margin {ROI_MARGIN_FRACTION:.0%} of the "
+                         f"{width} px image width")
+                L += [f"      - {{name: {_name(o, 'object')}, objects: [{o}], axis: xy, margin: {margin}}}"
+                      for o in objects]
+            motion = _camera_motion(segs, robot_model, camera_frame)
+            L.append("    motions:")
+            if motion is None:
+                L.append("      camera: any  # no camera poses (camera_matrix.npy) nor joints to compute them")
+            else:
+                L.append(f"      camera: {motion}  # camera poses over {n} nominal trials: static when it moves less "
+                         f"than {STATIC_TRANSLATION_M * 1000:g} mm and {STATIC_ROTATION_DEG:g} deg")
+            L.append("      # scene: what moves where is learned by the motion_expectation detector; add "
+                     "{roi: NAME, expected: none|some} to state it")
+        exp: list[str] = []
+        if "gripper" in modalities:
+            exp += _gripper_expectation(a, segs, fps)
+        if ranges is not None:
+            exp += _wrench_expectations(action_id, a, names, ranges, n)
+        if exp:
+            L.append("    expectations:")
+            L += exp
+    chain = [(order[k], order[k + 1]) for k in range(len(order) - 1)]
+    L += ["action_graph:  # the transitions seen in the nominal trials",
+          f"  start: [{', '.join(names[i] for i in dict.fromkeys(starts))}]",
+          f"  end: [{', '.join(names[i] for i in dict.fromkeys(ends))}]"]
+    if edges != set(chain):
+        L.append("  edges:")
+        L += [f"    - [{names[s]}, {names[d]}]" for s, d in sorted(edges, key=lambda e: (order.index(e[0]),
+                                                                                        order.index(e[1])))]
+    all_exp = [line.split("name: ", 1)[1] for line in L if line.startswith("      - name: ")]
+    L += ["failure_modes: []",
+          "# Fill in the ways the task can fail; 'signatures' name the expectations above, the detectors below or",
+          "# their checks (taskmon validate says which names exist). For example:",
+          "#   - name: object_dropped",
+          "#     class_id: 1  # the outcome id in the trials' labels",
+          f"#     actions: [{names[order[-1]]}]",
+          "#     description: What an operator should read.",
+          f"#     signatures: [{', '.join(all_exp[:2]) or 'expectations'}]",
+          "detectors:",
+          "  - type: expectations  # the expectations above, the durations and the action order"]
+    if "video" in modalities:
+        L.append(f"  - type: motion_expectation  # what moves where in each action, learned from the nominal video; "
+                 f"wants {MOTION_TRIALS} or more nominal training trials")
+        if n < MOTION_TRIALS:
+            notes.append(f"motion_expectation wants {MOTION_TRIALS} or more nominal training trials; {n} here")
+    persist = _ceil(PERSISTENCE_FRAMES / fps)
+    L.append(f"fusion: {{strategy: max, min_duration_s: {_num(persist)}}}  # {PERSISTENCE_FRAMES:g} frames at "
+             f"{fps:.4g} fps: an alarm must outlast single-frame flicker")
+    text = "\n".join(L) + "\n"
+    task = parse_task(text, file=str(out))  # the draft must be a valid task; a problem here is a bug of init
+    return Draft(text=text, task=task, trials=n, notes=notes)
