@@ -60,6 +60,10 @@ HOLD_FRACTION = 0.2
 #: A force (N) or torque (N m) gap between two actions' nominal ranges smaller than this separates nothing.
 MIN_FORCE_GAP = 1.0
 MIN_TORQUE_GAP = 0.1
+#: A force axis whose nominal range within an action is at most this wide (N) gets a two-sided "steady" band
+#: at its nominal extremes plus max(STEADY_MARGIN, half the range): an unexpected push or contact.
+STEADY_WIDTH = 3.0
+STEADY_MARGIN = 1.0
 #: Camera motion within an action below these counts as static (m, degrees).
 STATIC_TRANSLATION_M = 0.002
 STATIC_ROTATION_DEG = 0.2
@@ -249,31 +253,32 @@ def _gripper_expectation(name: str, segments: list[_Segment], fps: float) -> lis
     state = finals.pop()
     word, above, below = _GRIPPER_STATES[state]
     n = len(segments)
+    runs = f"{n} nominal runs of the action"
     bounds = []
     if above is not None:
         bounds.append(f"above: {above}")
     if below is not None:
         bounds.append(f"below: {below}")
-    band = "  # gripper state -0.5 open, 0 partly closed, +0.5 closed: half way to the next state"
+    band = "  # gripper states -0.5 open, 0 partly closed, +0.5 closed: half way to the next one"
     settle = max(settles)
     if settle <= HOLD_FRACTION * min(durations):
         lines = [f"      - name: {name}_gripper_{word}",
                  "        signal: gripper",
-                 *(f"        {b}{band if i == 0 else ''}" for i, b in enumerate(bounds))]
+                 *(f"        {b}{band}" for b in bounds)]
         if settle > 0:
             after = _ceil(settle + 1.0 / fps)
-            lines.append(f"        after_s: {_num(after)}  # latest settling over {n} nominal trials "
+            lines.append(f"        after_s: {_num(after)}  # latest settling over {runs} "
                          f"({settle:.3f} s) plus one frame")
-        lines.append(f"        description: The gripper stays {word.replace('_', ' ')} ({n} of {n} nominal trials).")
+        lines.append(f"        description: The gripper stays {word.replace('_', ' ')} (as in all {runs}).")
         return lines
     within = _ceil((settle + 1.0 / fps) * (1 + DURATION_MARGIN))
     return [f"      - name: {name}_gripper_becomes_{word}",
             "        signal: gripper",
-            *(f"        {b}{band if i == 0 else ''}" for i, b in enumerate(bounds)),
+            *(f"        {b}{band}" for b in bounds),
             "        when: eventually",
-            f"        within_s: {_num(within)}  # latest time it got there over {n} nominal trials ({settle:.3f} s) "
+            f"        within_s: {_num(within)}  # latest time it got there over {runs} ({settle:.3f} s) "
             f"plus one frame, plus {DURATION_MARGIN:.0%}",
-            f"        description: The gripper becomes {word.replace('_', ' ')} ({n} of {n} nominal trials)."]
+            f"        description: The gripper becomes {word.replace('_', ' ')} (as in all {runs})."]
 
 
 def _tared_wrench(trial: Trial) -> np.ndarray | None:
@@ -352,6 +357,20 @@ def _wrench_expectations(action_id: int, name: str, names: dict[int, str], range
                   "        tare: true  # minus the reading at the trial start (a force-torque sensor's bias)",
                   f"        description: Tared {signal} stays {direction} {_num(bound)} {unit}, as in every nominal "
                   f"trial and unlike '{names[other]}'."]
+    used = {line.split("signal: wrench.", 1)[1] for line in lines if "signal: wrench." in line}
+    for axis in range(3):
+        lo, hi = mine[axis]
+        if WRENCH_AXES[axis] in used or not (math.isfinite(lo) and math.isfinite(hi)) or hi - lo > STEADY_WIDTH:
+            continue
+        margin = max(STEADY_MARGIN, (hi - lo) / 2)
+        signal = f"wrench.{WRENCH_AXES[axis]}"
+        lines += [f"      - name: {name}_{WRENCH_AXES[axis]}_steady",
+                  f"        signal: {signal}",
+                  f"        above: {_num(_floor(lo - margin))}  # min over {n} nominal trials ({lo:.2f} N) minus "
+                  f"max({STEADY_MARGIN:g} N, half the nominal range)",
+                  f"        below: {_num(_ceil(hi + margin))}  # max over {n} nominal trials ({hi:.2f} N) plus the same",
+                  "        tare: true  # minus the reading at the trial start (a force-torque sensor's bias)",
+                  f"        description: Tared {signal} stays in its nominal band (no unexpected push or contact)."]
     return lines
 
 
@@ -444,9 +463,10 @@ def _relative(path: Path, out_dir: Path) -> str:
     import os
 
     try:
-        return os.path.relpath(path, out_dir.resolve())
+        relative = os.path.relpath(path, out_dir.resolve())
     except ValueError:  # another drive
         return str(path)
+    return str(path) if relative.startswith("..") else relative
 
 
 # -- the draft ------------------------------------------------------------------------------------------------
@@ -497,7 +517,7 @@ def draft_task(trials_dir: str | Path, out: str | Path, *, mapping: str | Path |
         "# Drafted by `taskmon init` from nominal trials; review every line, then `taskmon validate` and `taskmon fit`.",
         f"# trials: {folder} ({n} nominal trials with an action timeline)",
         *(f"# {note}" for note in notes),
-        "schema_version: 1",
+        "schema_version: 1  # the task YAML schema this draft follows",
         f"task: {name}" + ("  # from --task-name" if task_name else "  # from task_info.json" if info.get("task")
                            else "  # the dataset folder's name"),
         f"description: Drafted from {n} nominal trials in {folder.name}.",
@@ -515,9 +535,10 @@ def draft_task(trials_dir: str | Path, out: str | Path, *, mapping: str | Path |
         K = np.asarray(camera_info["K"], dtype=np.float64)
         L += ["  camera:  # from camera_info.json",
               f"    frame: {camera_frame}",
-              f"    width: {int(camera_info['width'])}",
-              f"    height: {int(camera_info['height'])}",
-              f"    intrinsics: {{fx: {K[0, 0]:.6g}, fy: {K[1, 1]:.6g}, cx: {K[0, 2]:.6g}, cy: {K[1, 2]:.6g}}}",
+              f"    width: {int(camera_info['width'])}  # camera_info.json width",
+              f"    height: {int(camera_info['height'])}  # camera_info.json height",
+              f"    intrinsics: {{fx: {K[0, 0]:.6g}, fy: {K[1, 1]:.6g}, cx: {K[0, 2]:.6g}, cy: {K[1, 2]:.6g}}}"
+              f"  # camera_info.json K",
               f"    fps: {fps:.4g}  # median frame rate of the trials"]
         if not robot_model.has_frame(str(camera_frame)):
             notes.append(f"camera frame {camera_frame!r} of camera_info.json is not in the URDF")
@@ -547,7 +568,7 @@ def draft_task(trials_dir: str | Path, out: str | Path, *, mapping: str | Path |
                          f"action's frames in every nominal trial; margin {ROI_MARGIN_FRACTION:.0%} of the "
                          f"{width} px image width")
                 L += [f"      - {{name: {_name(o, 'object')}, objects: [{o}], axis: xy, margin: {margin}}}"
-                      for o in objects]
+                      f"  # {ROI_MARGIN_FRACTION:.0%} of {width} px" for o in objects]
             motion = _camera_motion(segs, robot_model, camera_frame)
             L.append("    motions:")
             if motion is None:

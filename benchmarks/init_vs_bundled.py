@@ -1,0 +1,89 @@
+"""A new user's task YAML from ``taskmon init`` against the hand-written bundled one, on the same data.
+
+For each task: simulate a dataset (``taskmon simulate``), draft a task YAML from its nominal
+training trials (``taskmon init``, no hand edits), then fit and evaluate both the draft and the
+bundled YAML on the same dataset through the command line, and print fused frame AUC-ROC, trial
+recall and trial FPR of each and the AUC difference (issue 16: within 0.05, draft FPR at most 5 %).
+
+    python benchmarks/init_vs_bundled.py                       # bookshelf_place, 60 trials, seed 101
+    python benchmarks/init_vs_bundled.py --task bookshelf_place --trials 80 --seed 7 --size 320x240
+    python benchmarks/init_vs_bundled.py --json out.json --keep /tmp/init_vs_bundled
+
+The trials of one run are shared by both YAMLs, so the difference is the YAML's. About 10 minutes for
+60 trials at 160x120 on two busy cores (motion_expectation dominates).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+
+def taskmon(*args: str) -> str:
+    result = subprocess.run([sys.executable, "-m", "taskmon", "-q", *args], capture_output=True, text=True)
+    if result.returncode != 0:
+        raise SystemExit(f"taskmon {' '.join(args)} failed ({result.returncode}):\n{result.stderr}")
+    return result.stdout
+
+
+def fused(metrics_dir: Path) -> dict[str, float]:
+    data = json.loads((metrics_dir / "metrics.json").read_text())
+    entry = data["fused"]
+    return {"frame_auc_roc": entry["frame_auc_roc"], "recall": entry["recall"], "fpr": entry["fpr"],
+            "test_trials": data["n_trials"], "failed_trials": data["n_failed_trials"]}
+
+
+def run_task(task: str, n: int, seed: int, size: str, work: Path) -> dict[str, object]:
+    data = work / f"{task}_data"
+    taskmon("simulate", "--task", task, "--trials", str(n), "--seed", str(seed), "--size", size,
+            "--out", str(data), "--force")
+    draft = work / f"{task}_draft.yaml"
+    taskmon("init", "--trials", str(data), "--task-name", f"{task}_draft", "--out", str(draft), "--force")
+    taskmon("validate", str(draft), "--trials", str(data))
+    out: dict[str, object] = {"task": task, "trials": n, "seed": seed, "size": size}
+    for label, yaml in (("bundled", task), ("draft", str(draft))):
+        models, metrics = work / f"{task}_{label}_models", work / f"{task}_{label}_eval"
+        taskmon("fit", "--task", yaml, "--trials", str(data), "--out", str(models), "--force", "--quiet")
+        taskmon("eval", "--task", yaml, "--trials", str(data), "--models", str(models), "--out", str(metrics),
+                "--quiet")
+        out[label] = fused(metrics)
+    out["auc_difference"] = out["draft"]["frame_auc_roc"] - out["bundled"]["frame_auc_roc"]  # type: ignore[index]
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", action="append", default=None, help="simulated task (repeatable)")
+    parser.add_argument("--trials", type=int, default=60)
+    parser.add_argument("--seed", type=int, default=101)
+    parser.add_argument("--size", default="160x120")
+    parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    parser.add_argument("--keep", type=Path, default=None, help="work in this folder and keep it")
+    args = parser.parse_args()
+    tasks = args.task or ["bookshelf_place"]
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = args.keep or Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        for task in tasks:
+            results.append(run_task(task, args.trials, args.seed, args.size, work))
+    print(f"{'task':<22}{'yaml':<9}{'AUC-ROC':>8}{'recall':>8}{'FPR':>7}")
+    ok = True
+    for r in results:
+        for label in ("bundled", "draft"):
+            m = r[label]
+            print(f"{r['task']:<22}{label:<9}{m['frame_auc_roc']:8.3f}{m['recall']:8.3f}{m['fpr']:7.3f}")
+        good = abs(r["auc_difference"]) <= 0.05 and r["draft"]["fpr"] <= 0.05
+        ok &= good
+        print(f"{'':<22}{'draft - bundled AUC':<24}{r['auc_difference']:+.3f}  {'ok' if good else 'NOT within target'}")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
