@@ -256,8 +256,8 @@ def nominal_violations(task: TaskModel, detectors: Sequence[Detector], trials: S
                 collect(trial, detector.action_ended(last.action, last))
             collect(trial, detector.trial_ended(last))
             detector.reset()
-    order = {(t.name, e): k for k, t in enumerate(trials) for e in yaml_names}
-    return sorted(found.values(), key=lambda v: (order.get((v.trial, v.expectation), 0), v.trial_time))
+    index = {t.name: k for k, t in enumerate(trials)}
+    return sorted(found.values(), key=lambda v: (index.get(v.trial, 0), v.trial_time))
 
 
 def violation_problems(task: TaskModel, violations: Sequence[NominalViolation]) -> list[Problem]:
