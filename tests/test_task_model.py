@@ -22,7 +22,7 @@ robot:
   name: r
   urdf: bundled:mobile_manipulator
   camera:
-    frame: cam
+    frame: head_camera_optical  # a frame of the bundled URDF (validate checks it)
     width: 64
     height: 48
     intrinsics: {fx: 50, fy: 50, cx: 32, cy: 24}
