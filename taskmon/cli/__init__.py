@@ -35,6 +35,7 @@ COMMANDS = (
     "monitor",
     "eval",
     "report",
+    "init",
     "validate",
     "schema",
     "info",
