@@ -9,7 +9,8 @@ fired and how much of the alarm they covered, which expectations held, the
 symbolic scores, the onset's progress through the action). At run time it
 ranks the modes it has examples of among those possible in the action; a
 mode without examples keeps the symbolic ranking, and so does an action where
-the learned model's best guess is not possible.
+the learned model's best guess is not possible or not at least twice as likely
+(to the learned model) as the symbolic pick.
 
 :class:`ConfidenceCalibration` maps the monitor's raw confidence to the
 probability that the verdict is right (Platt scaling on held-out trials,
@@ -34,6 +35,8 @@ from taskmon.task.model import FailureMode
 IDENTIFICATION_FORMAT = "taskmon-identification"
 L2 = 0.5  # weight decay of the logistic regression: a few dozen examples, keep it simple
 STEPS = 800
+#: the learned identifier overrides the symbolic pick only when it finds another mode this many times likelier
+OVERRIDE_ODDS = 2.0
 
 
 def evidence_features(fired: Sequence[Any], held: Mapping[str, Held], ranked: Sequence[Candidate],
@@ -101,6 +104,8 @@ class LearnedIdentifier:
         if not probs:
             return None
         best = max(probs, key=lambda m: probs[m])
+        if best != top.mode.name and top.score > 0 and probs[best] < OVERRIDE_ODDS * probs.get(top.mode.name, 0.0):
+            best = top.mode.name  # the task model's pick stands unless the learned one is clearly surer
         mode = next(c.mode for c in ranked if c.mode.name == best)
         return mode, probs[best]
 
