@@ -78,8 +78,26 @@ def test_draft_bounds_hold_on_the_nominal_trials(draft: Path, dataset: Path, tmp
 
 
 def test_draft_fits_and_evaluates_like_the_bundled_task(draft: Path, dataset: Path, tmp_path: Path) -> None:
+    # the draft leaves the failure modes to the user (commented stubs), so it cannot know which of them last
+    # (`persists: true` holds a failure flagged to the trial's end, as the simulator labels it), and it drafts
+    # no expectations about objects yet (visible / still: docs/authoring.md): compare with the bundled YAML
+    # without that knowledge
+    import yaml as pyyaml
+
+    from taskmon.task.loading import bundled_tasks_dir
+
+    data = pyyaml.safe_load((bundled_tasks_dir() / "bookshelf_place.yaml").read_text())
+    objects = {e["name"] for a in data["actions"] for e in a.get("expectations", []) if "predicate" in e}
+    assert objects, "the bundled task has object expectations"
+    for action in data["actions"]:
+        action["expectations"] = [e for e in action.get("expectations", []) if e["name"] not in objects]
+    for mode in data["failure_modes"]:
+        mode.pop("persists", None)
+        mode["signatures"] = [s for s in mode["signatures"] if s not in objects]
+    bundled = tmp_path / "bookshelf_place.yaml"
+    bundled.write_text(pyyaml.safe_dump(data, sort_keys=False))
     fused = {}
-    for label, yaml in (("bundled", "bookshelf_place"), ("draft", str(draft))):
+    for label, yaml in (("bundled", str(bundled)), ("draft", str(draft))):
         models, out = tmp_path / f"{label}_models", tmp_path / f"{label}_eval"
         assert main(["-q", "fit", "--task", yaml, "--trials", str(dataset), "--out", str(models), "--quiet"]) == 0
         assert main(["-q", "eval", "--task", yaml, "--trials", str(dataset), "--models", str(models),
