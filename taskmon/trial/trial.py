@@ -12,10 +12,12 @@ on (for a ROS bag without images, the times of the action signal).
 
 from __future__ import annotations
 
+import os
+import weakref
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -131,8 +133,30 @@ class FrameSource:
         return cls(n, reader.read, str(path))
 
 
+#: every open video reader, so a forked worker can let go of the decoders it inherited
+_OPEN_READERS: weakref.WeakSet[_VideoReader] = weakref.WeakSet()
+#: decoders a forked child inherited: kept alive and never released there, since freeing one waits for
+#: decoding threads that exist only in the parent (a hang); the child's readers reopen their videos
+_INHERITED_CAPTURES: list[Any] = []
+
+
+def _let_go_of_inherited_videos() -> None:
+    for reader in list(_OPEN_READERS):
+        if reader._capture is not None:
+            _INHERITED_CAPTURES.append(reader._capture)
+            reader._capture = None
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_let_go_of_inherited_videos)
+
+
 class _VideoReader:
-    """Keeps one cv2.VideoCapture open and reads forward; seeks only when asked to go back."""
+    """Keeps one cv2.VideoCapture open and reads forward; seeks only when asked to go back.
+
+    Safe across ``fork``: a forked process reopens the video instead of using
+    (or freeing) the parent's decoder.
+    """
 
     def __init__(self, path: Path) -> None:
         import cv2
@@ -151,15 +175,19 @@ class _VideoReader:
             capture.release()
             capture = cv2.VideoCapture(str(path))
         self.count = count
-        self._capture = capture
+        self._capture: Any = capture
         self._next = 0
         self._last: tuple[int, np.ndarray] | None = None
+        _OPEN_READERS.add(self)
 
     def read(self, index: int) -> np.ndarray:
         import cv2
 
         if self._last is not None and self._last[0] == index:
             return self._last[1]
+        if self._capture is None:  # after a fork: a decoder of this process's own
+            self._capture = cv2.VideoCapture(str(self.path))
+            self._next = 0
         if index != self._next:
             if index < self._next:
                 self._capture.release()
