@@ -133,6 +133,38 @@ class _InputHealth:
     late: dict[str, int] = field(default_factory=dict)
 
 
+def _named_score(action: ActionReport) -> float:
+    """How strongly the evidence of a failed action points to the mode it was named."""
+    return next((c.score for c in action.candidates if c.name == action.verdict), 0.0)
+
+
+def _trial_failure(actions: Sequence[ActionReport], failed: Sequence[ActionReport]) -> ActionReport:
+    """The failed action that names the trial.
+
+    The earliest failure a failure mode explains (an unexplained alarm names
+    the trial only when nothing else does). An alarm that runs on through
+    consecutive failed actions is one failure: it is named where its evidence
+    is strongest (a book that tips at the end of the release and falls in the
+    retract is a fall, not the motion anomaly the release saw first).
+    """
+    runs: list[list[ActionReport]] = []
+    run: list[ActionReport] = []
+    for action in actions:
+        if action.verdict in (NOMINAL, UNMONITORED) or action.consequence_of:
+            if run:
+                runs.append(run)
+            run = []
+            continue
+        run.append(action)
+    if run:
+        runs.append(run)
+    for run in runs:
+        explained = [a for a in run if a.verdict != UNKNOWN_FAILURE]
+        if explained:
+            return max(explained, key=_named_score)  # ties: the earliest (max keeps the first)
+    return min(failed, key=lambda a: a.onset if a.onset is not None else a.end)
+
+
 class Monitor:
     """Streaming monitor of one trial (create a new one, or call :meth:`reset`, per trial).
 
@@ -646,9 +678,7 @@ class Monitor:
         unmonitored = [a for a in self._actions if a.verdict == UNMONITORED]
         verdict, failed_action, onset = NOMINAL, None, None
         if failed:
-            # the earliest failure a failure mode explains; an unexplained alarm names the trial only alone
-            explained = [a for a in failed if a.verdict != UNKNOWN_FAILURE] or failed
-            first = min(explained, key=lambda a: a.onset if a.onset is not None else a.end)
+            first = _trial_failure(self._actions, failed)
             verdict, failed_action, onset, confidence = first.verdict, first.name, first.onset, first.confidence
             summary = (f"Failed: {first.verdict} during '{first.name}'"
                        + (f" at {first.onset:.2f} s" if first.onset is not None else "") + ". "
