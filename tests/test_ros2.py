@@ -31,6 +31,23 @@ from taskmon.trial.mapping import load_mapping, parse_mapping  # noqa: E402
 from taskmon.trial.trial import GRIPPER, JOINT_POSITIONS, WRENCH  # noqa: E402
 
 TYPESTORE = rosbags_typesys.get_typestore(rosbags_typesys.Stores.LATEST)
+#: vision_msgs 4.x (ROS 2 Humble and later), from its .msg files: rosbags does not ship the package.
+VISION_MSGS = {
+    "vision_msgs/msg/Point2D": "float64 x\nfloat64 y\n",
+    "vision_msgs/msg/Pose2D": "vision_msgs/Point2D position\nfloat64 theta\n",
+    "vision_msgs/msg/BoundingBox2D": "vision_msgs/Pose2D center\nfloat64 size_x\nfloat64 size_y\n",
+    "vision_msgs/msg/ObjectHypothesis": "string class_id\nfloat64 score\n",
+    "vision_msgs/msg/ObjectHypothesisWithPose": "vision_msgs/ObjectHypothesis hypothesis\n"
+                                                "geometry_msgs/PoseWithCovariance pose\n",
+    "vision_msgs/msg/Detection2D": "std_msgs/Header header\nvision_msgs/ObjectHypothesisWithPose[] results\n"
+                                   "vision_msgs/BoundingBox2D bbox\nstring id\n",
+    "vision_msgs/msg/Detection2DArray": "std_msgs/Header header\nvision_msgs/Detection2D[] detections\n",
+}
+if "vision_msgs/msg/Detection2DArray" not in TYPESTORE.fielddefs:
+    _vision: dict = {}
+    for _name, _text in VISION_MSGS.items():
+        _vision.update(rosbags_typesys.get_types_from_msg(_text, _name))
+    TYPESTORE.register(_vision)
 
 
 # -- wire compatibility ---------------------------------------------------------------------------
@@ -254,6 +271,7 @@ def test_replay_publishes_every_reading_in_time_order_with_the_clock_last_at_equ
     assert times == sorted(times)
     by_topic = {t: sum(e.topic == t for e in out) for t in {e.topic for e in out}}
     assert by_topic["/camera/image_raw"] == by_topic["/taskmon/action"] == sim_trial.n_frames
+    assert by_topic["/taskmon/objects"] == by_topic["/camera/pose"] == sim_trial.n_frames
     assert by_topic["/wrench"] == len(sim_trial.streams[WRENCH].times)
     assert by_topic["/gripper/joint_states"] == len(sim_trial.streams[GRIPPER].times)
     first_frame = next(i for i, e in enumerate(out) if e.topic == "/camera/image_raw")
@@ -274,9 +292,80 @@ def test_replay_publishes_every_reading_in_time_order_with_the_clock_last_at_equ
     try:
         with pytest.raises(TaskmonError, match="has no video, but the mapping has an images section"):
             events(sim_trial, mapping)
-        assert len(events(sim_trial, load_mapping("taskmon_trial_sensors"))) == len(out) - sim_trial.n_frames
+        assert len(events(sim_trial, load_mapping("taskmon_trial_sensors"))) == len(out) - 3 * sim_trial.n_frames
     finally:
         sim_trial.frames = frames
+
+
+def test_replayed_object_boxes_and_camera_poses_come_back_as_the_offline_observations(sim_trial):
+    """Detection2DArray boxes and PoseStamped camera poses, through the replayer's messages and the assembler."""
+    from taskmon.observation import observations_from_trial
+
+    mapping = load_mapping("taskmon_trial")
+    assert section_types(mapping)["objects"] == "vision_msgs/msg/Detection2DArray"
+    assert set(sim_trial.object_boxes) == {"book", "shelf", "end_effector"} and sim_trial.camera_poses is not None
+    types = topic_types(mapping)
+    asm = LiveAssembler(mapping, objects=["book", "shelf"])
+    frames = []
+    saved = sim_trial.object_boxes
+    sim_trial.object_boxes = {k: v.copy() for k, v in saved.items()}
+    sim_trial.object_boxes["book"][3:6] = np.nan  # the book unseen on three frames, the end effector on one
+    sim_trial.object_boxes["end_effector"][4] = np.nan
+    try:
+        out = events(sim_trial, mapping)
+        offline = list(observations_from_trial(sim_trial))
+    finally:
+        sim_trial.object_boxes = saved
+    for e in out:
+        frames += asm.add(e.topic, msgs.TYPES[types[e.topic]].deserialize(e.build(500.0 + e.time).serialize()),
+                          types[e.topic], 0.0)
+    frames += asm.flush()
+    assert len(frames) == len(offline) == sim_trial.n_frames
+    unseen = 0
+    for f, o in zip(frames, offline):
+        live = f.observation
+        np.testing.assert_allclose(live.camera_pose, o.camera_pose, atol=1e-12)
+        for name, box in o.object_boxes.items():
+            if np.isfinite(box).all():
+                np.testing.assert_allclose(live.object_boxes[name], box, atol=1e-9)
+            else:  # unseen on this frame: no detection; the task's objects are NaN, as offline
+                unseen += 1
+                got = live.object_boxes.get(name)
+                assert got is None if name == "end_effector" else np.isnan(got).all()
+    assert unseen == 4
+    # a detection named by its id instead of its class; a field that is no Detection2DArray is a mapping error
+    det = next(e for e in out if e.topic == "/taskmon/objects").build(1.0)
+    det.detections[0].results = []
+    by_id = parse_mapping(MAPPING + "objects: {topic: /o, label: id}\n")
+    assert boxes_of(by_id, det).keys() == {d.id for d in det.detections}
+    with pytest.raises(MappingError, match=r"objects.field: .*has no results to name its object"):
+        boxes_of(parse_mapping(MAPPING + "objects: {topic: /o}\n"), det)
+    bad = parse_mapping(MAPPING + "objects: {topic: /o, field: header, type: vision_msgs/msg/Detection2DArray}\n",
+                        file="m.yaml")
+    with pytest.raises(MappingError, match=r"m.yaml:9:29: objects.field: .*not a Detection2DArray"):
+        boxes_of(bad, det)
+
+
+def boxes_of(mapping, det) -> dict:
+    asm = LiveAssembler(mapping)
+    asm.add("/o", det, "vision_msgs/msg/Detection2DArray", 0.0)
+    return asm.readings["objects"].values[-1]
+
+
+def test_quaternions_and_matrices_go_both_ways():
+    from taskmon.trial.messages import matrix_pose, pose_matrix
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        m = pose_matrix([1.0, -2.0, 0.5], q)
+        assert np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3)) and np.isclose(np.linalg.det(m[:3, :3]), 1.0)
+        xyz, back = matrix_pose(m)
+        assert xyz == [1.0, -2.0, 0.5] and np.allclose(pose_matrix(xyz, back), m)
+    # a half turn about z (trace -1: the branch without w)
+    m = pose_matrix([0, 0, 0], [0, 0, 1, 0])
+    assert np.allclose(m[:3, :3], np.diag([-1, -1, 1])) and np.allclose(np.abs(matrix_pose(m)[1]), [0, 0, 1, 0])
 
 
 @pytest.fixture(scope="module")

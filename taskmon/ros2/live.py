@@ -72,6 +72,8 @@ DEFAULT_TYPES = {
     "wrench": "geometry_msgs/msg/WrenchStamped",
     "gripper": "std_msgs/msg/Float64",
     "action": "std_msgs/msg/Int32",
+    "objects": "vision_msgs/msg/Detection2DArray",
+    "camera_pose": "geometry_msgs/msg/PoseStamped",
 }
 DEFAULT_SYNC_WAIT_S = 0.1
 DEFAULT_QUEUE = 32
@@ -161,8 +163,11 @@ class LiveAssembler:
     """
 
     def __init__(self, mapping: BagMapping, sync_wait_s: float = DEFAULT_SYNC_WAIT_S, with_frames: bool = True,
-                 wall: Callable[[], float] = time.monotonic) -> None:
+                 wall: Callable[[], float] = time.monotonic, objects: list[str] | tuple[str, ...] = ()) -> None:
         self.mapping = mapping
+        # the objects every frame has a box for (NaN while unseen), as object_boxes.json has them offline
+        names = mapping.objects.names if mapping.objects is not None and mapping.objects.names else objects
+        self.objects = tuple(dict.fromkeys(names))
         self.sync_wait_s = float(sync_wait_s)
         self.with_frames = with_frames
         self.wall = wall
@@ -270,6 +275,14 @@ class LiveAssembler:
         action = latest.get("action")
         if action is not None:
             obs.action_id = action[1]
+        if "objects" in self.sections:
+            seen = latest.get("objects")
+            obs.object_boxes = {name: np.full(4, np.nan) for name in self.objects}
+            if seen is not None:
+                obs.object_boxes.update({k: v.copy() for k, v in seen[1].items()})
+        pose = latest.get("camera_pose")
+        if pose is not None:
+            obs.camera_pose = pose[1].copy()
         return obs
 
 
@@ -448,7 +461,8 @@ class LiveNode:
                                    publish_verdict=self._publish_verdict, health_notes=self._health_notes,
                                    **monitor_options)
         self._dropped_reported = 0
-        self.assembler = LiveAssembler(mapping, sync_wait_s, with_frames=self.session.with_frames)
+        known = [o for o in task.objects if o != "end_effector"] if getattr(task, "objects", None) else []
+        self.assembler = LiveAssembler(mapping, sync_wait_s, with_frames=self.session.with_frames, objects=known)
         self.participant = Participant(domain)
         # the DDS thread takes samples as they come; the reader's history only covers its hiccups (images
         # are big, so fewer of them)

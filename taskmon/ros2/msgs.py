@@ -10,8 +10,10 @@ named as ROS 2 names them on DDS: ``/joint_states`` is ``rt/joint_states``
 
 Shipped: builtin_interfaces Time; std_msgs Header, String, Float64, Int32;
 sensor_msgs JointState, Image, CompressedImage, CameraInfo (+ RegionOfInterest);
-geometry_msgs Vector3, Wrench, WrenchStamped; diagnostic_msgs KeyValue,
-DiagnosticStatus, DiagnosticArray.
+geometry_msgs Vector3, Wrench, WrenchStamped, Point, Quaternion, Pose, PoseStamped,
+PoseWithCovariance, Transform, TransformStamped; vision_msgs (ROS 2 Humble and later) Point2D, Pose2D,
+BoundingBox2D, ObjectHypothesis, ObjectHypothesisWithPose, Detection2D, Detection2DArray (object boxes);
+diagnostic_msgs KeyValue, DiagnosticStatus, DiagnosticArray.
 """
 
 
@@ -126,6 +128,100 @@ class WrenchStamped(IdlStruct, typename=_ros("geometry_msgs", "WrenchStamped")):
 
 
 @dataclass
+class Point(IdlStruct, typename=_ros("geometry_msgs", "Point")):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+
+
+@dataclass
+class Quaternion(IdlStruct, typename=_ros("geometry_msgs", "Quaternion")):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+    w: float64 = 1.0
+
+
+@dataclass
+class Pose(IdlStruct, typename=_ros("geometry_msgs", "Pose")):
+    position: Point = field(default_factory=Point)
+    orientation: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+class PoseStamped(IdlStruct, typename=_ros("geometry_msgs", "PoseStamped")):
+    header: Header = field(default_factory=Header)
+    pose: Pose = field(default_factory=Pose)
+
+
+@dataclass
+class PoseWithCovariance(IdlStruct, typename=_ros("geometry_msgs", "PoseWithCovariance")):
+    pose: Pose = field(default_factory=Pose)
+    covariance: array[float64, 36] = field(default_factory=lambda: [0.0] * 36)
+
+
+@dataclass
+class Transform(IdlStruct, typename=_ros("geometry_msgs", "Transform")):
+    translation: Vector3 = field(default_factory=Vector3)
+    rotation: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+class TransformStamped(IdlStruct, typename=_ros("geometry_msgs", "TransformStamped")):
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    transform: Transform = field(default_factory=Transform)
+
+
+# vision_msgs 4.x (ROS 2 Humble and later): object detections with their image boxes
+
+
+@dataclass
+class Point2D(IdlStruct, typename=_ros("vision_msgs", "Point2D")):
+    x: float64 = 0.0
+    y: float64 = 0.0
+
+
+@dataclass
+class Pose2D(IdlStruct, typename=_ros("vision_msgs", "Pose2D")):
+    position: Point2D = field(default_factory=Point2D)
+    theta: float64 = 0.0
+
+
+@dataclass
+class BoundingBox2D(IdlStruct, typename=_ros("vision_msgs", "BoundingBox2D")):
+    center: Pose2D = field(default_factory=Pose2D)
+    size_x: float64 = 0.0
+    size_y: float64 = 0.0
+
+
+@dataclass
+class ObjectHypothesis(IdlStruct, typename=_ros("vision_msgs", "ObjectHypothesis")):
+    class_id: str = ""
+    score: float64 = 0.0
+
+
+@dataclass
+class ObjectHypothesisWithPose(IdlStruct, typename=_ros("vision_msgs", "ObjectHypothesisWithPose")):
+    hypothesis: ObjectHypothesis = field(default_factory=ObjectHypothesis)
+    pose: PoseWithCovariance = field(default_factory=PoseWithCovariance)
+
+
+@dataclass
+class Detection2D(IdlStruct, typename=_ros("vision_msgs", "Detection2D")):
+    header: Header = field(default_factory=Header)
+    results: sequence[ObjectHypothesisWithPose] = field(default_factory=list)
+    bbox: BoundingBox2D = field(default_factory=BoundingBox2D)
+    id: str = ""
+
+
+@dataclass
+class Detection2DArray(IdlStruct, typename=_ros("vision_msgs", "Detection2DArray")):
+    header: Header = field(default_factory=Header)
+    detections: sequence[Detection2D] = field(default_factory=list)
+
+
+@dataclass
 class KeyValue(IdlStruct, typename=_ros("diagnostic_msgs", "KeyValue")):
     key: str = ""
     value: str = ""
@@ -179,6 +275,20 @@ TYPES: dict[str, type[Any]] = {
     "geometry_msgs/msg/Vector3": Vector3,
     "geometry_msgs/msg/Wrench": Wrench,
     "geometry_msgs/msg/WrenchStamped": WrenchStamped,
+    "geometry_msgs/msg/Point": Point,
+    "geometry_msgs/msg/Quaternion": Quaternion,
+    "geometry_msgs/msg/Pose": Pose,
+    "geometry_msgs/msg/PoseStamped": PoseStamped,
+    "geometry_msgs/msg/PoseWithCovariance": PoseWithCovariance,
+    "geometry_msgs/msg/Transform": Transform,
+    "geometry_msgs/msg/TransformStamped": TransformStamped,
+    "vision_msgs/msg/Point2D": Point2D,
+    "vision_msgs/msg/Pose2D": Pose2D,
+    "vision_msgs/msg/BoundingBox2D": BoundingBox2D,
+    "vision_msgs/msg/ObjectHypothesis": ObjectHypothesis,
+    "vision_msgs/msg/ObjectHypothesisWithPose": ObjectHypothesisWithPose,
+    "vision_msgs/msg/Detection2D": Detection2D,
+    "vision_msgs/msg/Detection2DArray": Detection2DArray,
     "diagnostic_msgs/msg/KeyValue": KeyValue,
     "diagnostic_msgs/msg/DiagnosticStatus": DiagnosticStatus,
     "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray,

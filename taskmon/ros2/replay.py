@@ -5,7 +5,9 @@ A native trial (or a bag, read with its own mapping by
 topic mapping (the ``import-bag`` format): video as sensor_msgs/Image (rgb8)
 or CompressedImage (png, lossless), joints as JointState, the wrench as
 WrenchStamped, the gripper state and the action id as the mapping's
-sections say. Each message is stamped ``base + t`` (``t`` the trial time,
+sections say, the object boxes (object_boxes.json) as one
+vision_msgs/Detection2DArray per frame (the objects seen on it) and the
+camera pose (camera_matrix.npy) as a PoseStamped (or TransformStamped) per frame. Each message is stamped ``base + t`` (``t`` the trial time,
 ``base`` a whole second of the wall clock when the replay starts), so a
 live node subtracting its execution's first frame gets the trial's times
 back. Messages go out in time order; at equal times the frame clock's
@@ -32,7 +34,7 @@ import numpy as np
 from taskmon.errors import MappingError, TaskmonError
 from taskmon.ros2.live import section_types, topic_types
 from taskmon.trial.mapping import BagMapping, where
-from taskmon.trial.messages import parts
+from taskmon.trial.messages import box_center_size, matrix_pose, parts
 from taskmon.trial.trial import GRIPPER, JOINT_EFFORTS, JOINT_POSITIONS, JOINT_VELOCITIES, WRENCH, Trial
 
 log = logging.getLogger(__name__)
@@ -192,6 +194,20 @@ def events(trial: Trial, mapping: BagMapping) -> list[Event]:
                 return value
 
             add("gripper", t, gripper)
+    if "objects" in sections and not trial.object_boxes:
+        log.warning("trial %s has no object boxes (object_boxes.json): nothing published on %s", trial.name,
+                    sections["objects"].topic)
+    elif "objects" in sections:
+        label = sections["objects"].label  # type: ignore[attr-defined]
+        for i, t in enumerate(trial.frame_times):
+            seen = {name: b[i] for name, b in trial.object_boxes.items() if np.isfinite(b[i]).all()}
+            add("objects", t, lambda obj, seen=seen: _detections(obj, seen, label))
+    if "camera_pose" in sections and trial.camera_poses is None:
+        log.warning("trial %s has no camera poses (camera_matrix.npy): nothing published on %s", trial.name,
+                    sections["camera_pose"].topic)
+    elif "camera_pose" in sections:
+        for i, t in enumerate(trial.frame_times):
+            add("camera_pose", t, lambda obj, m=trial.camera_poses[i]: _pose(obj, m))
     if "action" in sections:
         if trial.actions is None:
             raise TaskmonError(f"trial {trial.name} has no action timeline for the mapping's action section")
@@ -199,6 +215,38 @@ def events(trial: Trial, mapping: BagMapping) -> list[Event]:
             add("action", t, lambda _obj, a=int(trial.actions[i]): a)
     out.sort(key=lambda e: (e.time, e.order))
     return out
+
+
+def _detections(obj: Any, seen: dict[str, np.ndarray], label: str) -> Any:
+    """Fill a Detection2DArray with one detection per object seen on the frame (unseen ones are left out)."""
+    from taskmon.ros2 import msgs
+
+    if not hasattr(obj, "detections"):
+        raise TaskmonError("replay publishes object boxes as vision_msgs/msg/Detection2DArray (the objects section's "
+                           "field must be one)")
+    out = []
+    for name, box in seen.items():
+        cx, cy, sx, sy = box_center_size(box)
+        bbox = msgs.BoundingBox2D(center=msgs.Pose2D(position=msgs.Point2D(x=cx, y=cy)), size_x=sx, size_y=sy)
+        hypothesis = msgs.ObjectHypothesisWithPose(hypothesis=msgs.ObjectHypothesis(class_id=name, score=1.0))
+        out.append(msgs.Detection2D(header=msgs.Header(frame_id="camera"), results=[hypothesis], bbox=bbox, id=name))
+    obj.detections = out
+    return obj
+
+
+def _pose(obj: Any, matrix: np.ndarray) -> Any:
+    """Fill a Pose (position, orientation) or Transform (translation, rotation) with a 4x4 camera pose."""
+    xyz, quat = matrix_pose(matrix)
+    if hasattr(obj, "position"):
+        p, q = obj.position, obj.orientation
+    elif hasattr(obj, "translation"):
+        p, q = obj.translation, obj.rotation
+    else:
+        raise TaskmonError("replay publishes the camera pose into a geometry_msgs Pose or Transform field (e.g. "
+                           "PoseStamped field pose, TransformStamped field transform)")
+    p.x, p.y, p.z = xyz
+    q.x, q.y, q.z, q.w = quat
+    return obj
 
 
 def _get(obj: Any, path: str | None) -> Any:

@@ -2,7 +2,7 @@
 
 One format serves recorded bags (``taskmon import-bag``, :mod:`taskmon.trial.bags`)
 and live topics (``taskmon live`` / ``taskmon replay``, :mod:`taskmon.ros2`):
-per signal (images, joints, wrench, gripper, action) a topic, a field path
+per signal (images, joints, wrench, gripper, action, objects, camera_pose) a topic, a field path
 inside its messages and where its timestamps come from; ``clock`` names the
 signal whose times are the frame times. The conversions from messages to
 signal values are in :mod:`taskmon.trial.messages`, shared by both paths.
@@ -21,6 +21,10 @@ from taskmon.task.loading import format_path, parse_positioned, read_yaml_text, 
 FIELD_PATH = r"^[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?(\.[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?)*$"
 FieldPath = Field(pattern=FIELD_PATH, description="Dotted path inside the message, e.g. wrench_stamped.wrench "
                   "or data[0].")
+
+
+#: The signal sections of a mapping, in order.
+SECTIONS = ("images", "joints", "wrench", "gripper", "action", "objects", "camera_pose")
 
 
 class _Strict(BaseModel):
@@ -85,6 +89,26 @@ class ActionSource(Source):
     field: str = Field(pattern=FIELD_PATH)
 
 
+class ObjectsSource(Source):
+    """Object boxes in the image: a vision_msgs/Detection2DArray-like field (``detections``, each with a
+    ``bbox`` of ``center.position.x/y``, ``size_x``, ``size_y`` in pixels, and a name).
+
+    ``label``: where a detection's object name is, ``class_id`` (its first result's
+    ``hypothesis.class_id``) or ``id`` (the detection's id). ``names``: the objects
+    the trials have boxes for; one absent from a message is unseen on that frame
+    (NaN box, as in object_boxes.json). Default: the task's ``objects``, live.
+    """
+
+    label: Literal["class_id", "id"] = "class_id"
+    names: list[str] | None = Field(default=None, min_length=1)
+
+
+class CameraPoseSource(Source):
+    """The camera pose in the robot base frame: a geometry_msgs/Pose-like field (``position``,
+    ``orientation``) or a Transform-like one (``translation``, ``rotation``), e.g. PoseStamped field
+    ``pose`` or TransformStamped field ``transform``."""
+
+
 class BagMapping(_Strict):
     """Which topics and fields of a bag make up a trial."""
 
@@ -100,10 +124,11 @@ class BagMapping(_Strict):
     wrench: WrenchSource | None = None
     gripper: GripperSource | None = None
     action: ActionSource | None = None
+    objects: ObjectsSource | None = None
+    camera_pose: CameraPoseSource | None = None
 
     def sections(self) -> dict[str, Source]:
-        return {name: getattr(self, name) for name in ("images", "joints", "wrench", "gripper", "action")
-                if getattr(self, name) is not None}
+        return {name: getattr(self, name) for name in SECTIONS if getattr(self, name) is not None}
 
     def clock_section(self) -> str:
         if self.clock:
@@ -119,7 +144,8 @@ def _check_mapping(mapping: BagMapping) -> list[tuple[tuple[Any, ...], str]]:
     if not mapping.sections():
         found.append(((), "the mapping names no signal; give at least one of images, joints, wrench, gripper, "
                       "action"))
-    elif getattr(mapping, mapping.clock_section()) is None or mapping.clock_section() == "gripper":
+    elif getattr(mapping, mapping.clock_section()) is None or mapping.clock_section() not in ("images", "action",
+                                                                                            "joints", "wrench"):
         found.append((("clock",), f"clock {mapping.clock!r} names a section the mapping does not have"))
     g = mapping.gripper
     if g is not None and g.thresholds is not None and g.thresholds[0] > g.thresholds[1]:

@@ -11,6 +11,9 @@ a topic recorded and the same topic heard live give the same observations:
   field path, the receive time, or a field path to a time);
 - :func:`image` decodes sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8,
   mono16) and CompressedImage to H x W x 3 RGB;
+- :func:`boxes` reads vision_msgs/Detection2DArray object boxes,
+  :func:`camera_pose` a Pose or Transform as a 4x4 matrix (:func:`pose_matrix`,
+  :func:`matrix_pose` and :func:`box_center_size` are the way back, for the replayer);
 - :func:`extractor` gives, per mapping section, the function from a message
   field to its value; :func:`gripper_state` maps raw gripper values to the
   native states; :class:`JointMerger` merges joint states split over
@@ -29,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from taskmon.trial.mapping import GripperSource, JointSource, Source, WrenchSource
+from taskmon.trial.mapping import GripperSource, JointSource, ObjectsSource, Source, WrenchSource
 
 # -- field paths --------------------------------------------------------------------------------
 
@@ -154,7 +157,96 @@ def image(obj: object, msgtype: str) -> np.ndarray:
                         f"data) nor a CompressedImage (format, data)")
 
 
+def boxes(obj: object, msgtype: str, label: str = "class_id") -> dict[str, np.ndarray]:
+    """A vision_msgs/Detection2DArray-like field -> {object name: [x0, y0, x1, y1]} (pixels).
+
+    The name is the first result's ``hypothesis.class_id`` (``label='class_id'``) or the detection's
+    ``id``; a name detected twice keeps its last box.
+    """
+    if not hasattr(obj, "detections"):
+        raise FieldMissing(f"{msgtype}: the objects field is not a Detection2DArray (no 'detections'); its "
+                           f"fields are: {', '.join(fields_of(obj)) or 'none'}")
+    out: dict[str, np.ndarray] = {}
+    for k, det in enumerate(obj.detections):  # type: ignore[attr-defined]
+        if label == "id":
+            name = str(resolve(det, "id", f"{msgtype}.detections[{k}]"))
+        else:
+            results = list(resolve(det, "results", f"{msgtype}.detections[{k}]"))  # type: ignore[call-overload]
+            if not results:
+                raise FieldMissing(f"{msgtype}.detections[{k}] has no results to name its object (label: class_id)")
+            name = str(resolve(results[0], "hypothesis.class_id", f"{msgtype}.detections[{k}].results[0]"))
+        where = f"{msgtype}.detections[{k}].bbox"
+        box = resolve(det, "bbox", f"{msgtype}.detections[{k}]")
+        cx = number(resolve(box, "center.position.x", where), f"{where}.center.position.x")
+        cy = number(resolve(box, "center.position.y", where), f"{where}.center.position.y")
+        sx = number(resolve(box, "size_x", where), f"{where}.size_x")
+        sy = number(resolve(box, "size_y", where), f"{where}.size_y")
+        out[name] = np.array([cx - sx / 2.0, cy - sy / 2.0, cx + sx / 2.0, cy + sy / 2.0], dtype=np.float64)
+    return out
+
+
+def box_center_size(box: Sequence[float]) -> tuple[float, float, float, float]:
+    """[x0, y0, x1, y1] -> (center x, center y, size x, size y), as a BoundingBox2D holds it."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    return (x0 + x1) / 2.0, (y0 + y1) / 2.0, x1 - x0, y1 - y0
+
+
+def pose_matrix(position: Sequence[float], quaternion: Sequence[float]) -> np.ndarray:
+    """Position (x, y, z) and unit quaternion (x, y, z, w) -> 4x4 homogeneous transform."""
+    x, y, z, w = (float(v) for v in quaternion)
+    n = x * x + y * y + z * z + w * w
+    if not n > 0 or not np.isfinite(n):
+        raise FieldMissing(f"orientation ({x}, {y}, {z}, {w}) is not a rotation quaternion")
+    s = 2.0 / n
+    m = np.eye(4)
+    m[:3, :3] = [[1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
+                 [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
+                 [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)]]
+    m[:3, 3] = [float(v) for v in position]
+    return m
+
+
+def matrix_pose(matrix: np.ndarray) -> tuple[list[float], list[float]]:
+    """4x4 homogeneous transform -> position (x, y, z) and unit quaternion (x, y, z, w)."""
+    r = np.asarray(matrix, dtype=np.float64)[:3, :3]
+    tr = float(np.trace(r))
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s]
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(max(1.0 + r[i, i] - r[j, j] - r[k, k], 1e-300))
+        q = [0.0, 0.0, 0.0, (r[k, j] - r[j, k]) / s]
+        q[i] = 0.25 * s
+        q[j] = (r[j, i] + r[i, j]) / s
+        q[k] = (r[k, i] + r[i, k]) / s
+    return [float(v) for v in np.asarray(matrix)[:3, 3]], [float(v) for v in q]
+
+
+def camera_pose(obj: object, msgtype: str) -> np.ndarray:
+    """A geometry_msgs/Pose-like (position, orientation) or Transform-like (translation, rotation) field -> 4x4."""
+    if hasattr(obj, "position") and hasattr(obj, "orientation"):
+        p, q = obj.position, obj.orientation  # type: ignore[attr-defined]
+    elif hasattr(obj, "translation") and hasattr(obj, "rotation"):
+        p, q = obj.translation, obj.rotation  # type: ignore[attr-defined]
+    else:
+        raise FieldMissing(f"{msgtype}: the camera_pose field is neither a Pose (position, orientation) nor a "
+                           f"Transform (translation, rotation); its fields are: {', '.join(fields_of(obj)) or 'none'}")
+    xyz = [number(getattr(p, a, None), f"{msgtype}: camera_pose position.{a}") for a in "xyz"]
+    quat = [number(getattr(q, a, None), f"{msgtype}: camera_pose orientation.{a}") for a in "xyzw"]
+    try:
+        return pose_matrix(xyz, quat)
+    except FieldMissing as exc:
+        raise FieldMissing(f"{msgtype}: camera_pose {exc}") from None
+
+
 def extractor(section: str, source: Source) -> Callable[[object, str], Any]:
+    if section == "objects":
+        os_: ObjectsSource = source  # type: ignore[assignment]
+        return lambda obj, t: boxes(obj, t, os_.label)
+    if section == "camera_pose":
+        return lambda obj, t: camera_pose(obj, t)
     if section == "images":
         return lambda obj, t: image(obj, t)
     if section == "action":

@@ -2,9 +2,13 @@
 # `taskmon live` reads. Standard ROS 2 types only, every message stamped in its header:
 #   taskmon replay TRIAL --topics taskmon_trial
 #   taskmon live --task bookshelf_place --models MODELS --topics taskmon_trial --out OUT
+# Object boxes (object_boxes.json) travel as one vision_msgs/Detection2DArray per frame (each detection's
+# results[0].hypothesis.class_id names its object; objects unseen on a frame are left out), the camera pose
+# (camera_matrix.npy) as a geometry_msgs/PoseStamped per frame.
 # The action id travels as a std_msgs/Header whose frame_id is the id ("3") and whose stamp is its time.
 schema_version: 1
-description: Native taskmon trial (video, joints, wrench, gripper state, action id) on standard ROS 2 topics.
+description: Native taskmon trial (video, joints, wrench, gripper state, action id, object boxes, camera pose) on
+  standard ROS 2 topics.
 clock: images
 images:
   topic: /camera/image_raw
@@ -25,3 +29,11 @@ action:
   field: frame_id
   stamp: stamp
   type: std_msgs/msg/Header
+objects:
+  topic: /taskmon/objects
+  type: vision_msgs/msg/Detection2DArray
+  label: class_id                    # or id (the detection's id)
+camera_pose:
+  topic: /camera/pose
+  field: pose
+  type: geometry_msgs/msg/PoseStamped
