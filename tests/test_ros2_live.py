@@ -192,6 +192,35 @@ def test_replayed_simulated_trial_gives_the_offline_verdicts_then_a_killed_repla
     assert any("/camera/image_raw fell silent" in w for w in partial.health.warnings)
 
 
+def test_a_verdict_that_rests_on_object_boxes_is_the_offline_one_live(sim, dds_env):
+    """trial_0001: the book falls after the release, seen only in its box (an object expectation of retract)."""
+    trial = load_trial(sim / "data" / "trial_0001")
+    assert trial.labels.outcome_name == "book_falls"  # simulator ground truth
+    reference, _ = _offline("bookshelf_place", sim / "models", trial)
+    blind = load_trial(sim / "data" / "trial_0001")
+    blind.object_boxes, blind.camera_poses = {}, None
+    without, _ = _offline("bookshelf_place", sim / "models", blind)
+    assert reference.verdict == "book_falls" and without.verdict == "nominal"  # the boxes decide it
+    domain = _domain(3)
+    listener = Listener(domain)
+    live = _live("bookshelf_place", sim / "models", "taskmon_trial", sim / "out_boxes", domain, dds_env)
+    try:
+        replay = _replay(sim / "data" / "trial_0001", "taskmon_trial", domain, dds_env, 2.0)
+        code = replay.wait(WAIT)
+        assert code == 0, replay.communicate()[1]
+        listener.wait_for(lambda: len(listener.frames("execution_0001")) >= trial.n_frames, what="every frame")
+    finally:
+        code, _, err = _stop(live)
+        listener.close()
+    assert code == 0, err
+    report_file = sim / "out_boxes" / "execution_0001" / "report.json"
+    report = Report.model_validate(json.loads(report_file.read_text()))
+    assert report.health.frames == trial.n_frames
+    assert [(a.name, a.verdict) for a in report.actions] == [(a.name, a.verdict) for a in reference.actions]
+    assert _actions(report) == _actions(reference)
+    assert report.verdict == "book_falls"
+
+
 def test_a_birl_bag_replayed_into_live_gives_the_offline_verdicts(real_fixtures, dds_env, tmp_path):
     pytest.importorskip("rosbags")
     from taskmon.trial.bags import import_bag, load_mapping
