@@ -262,3 +262,71 @@ def test_import_bag_cli_writes_source_and_labels(tmp_path: Path) -> None:
     assert json.loads((out / "source.json").read_text())["topics"]["/phase"] == "demo_msgs/msg/Phase"
     mapping.write_text(ROS1_MAPPING.replace("/phase, field: phase", "/phase, field: stage"))
     assert main(["import-bag", str(bag), "--mapping", str(mapping), "--out", str(tmp_path / "t2")]) == 1
+
+
+def test_ros2_bag_object_boxes_and_camera_pose(tmp_path: Path) -> None:
+    """vision_msgs/Detection2DArray (registered from its .msg text, embedded in the bag) and TransformStamped."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.LATEST)
+    texts = {
+        "vision_msgs/msg/Point2D": "float64 x\nfloat64 y\n",
+        "vision_msgs/msg/Pose2D": "vision_msgs/Point2D position\nfloat64 theta\n",
+        "vision_msgs/msg/BoundingBox2D": "vision_msgs/Pose2D center\nfloat64 size_x\nfloat64 size_y\n",
+        "vision_msgs/msg/ObjectHypothesis": "string class_id\nfloat64 score\n",
+        "vision_msgs/msg/ObjectHypothesisWithPose": "vision_msgs/ObjectHypothesis hypothesis\n"
+                                                    "geometry_msgs/PoseWithCovariance pose\n",
+        "vision_msgs/msg/Detection2D": "std_msgs/Header header\nvision_msgs/ObjectHypothesisWithPose[] results\n"
+                                       "vision_msgs/BoundingBox2D bbox\nstring id\n",
+        "vision_msgs/msg/Detection2DArray": "std_msgs/Header header\nvision_msgs/Detection2D[] detections\n",
+    }
+    types: dict = {}
+    for name, text in texts.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    T = store.types
+    path = tmp_path / "ros2bag"
+    with Writer(path, version=9) as writer:
+        ac = writer.add_connection("/skill", "std_msgs/msg/Int32", typestore=store)
+        dc = writer.add_connection("/detections", "vision_msgs/msg/Detection2DArray", typestore=store)
+        pc = writer.add_connection("/tf_cam", "geometry_msgs/msg/TransformStamped", typestore=store)
+        for i in range(20):
+            t = 5.0 + i * 0.05
+            ns = int(round(t * 1e9))
+            header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=ns % 10**9),
+                                              frame_id="cam")
+            dets = []
+            if not 10 <= i < 13:  # the cup is unseen on three frames
+                hyp = T["vision_msgs/msg/ObjectHypothesisWithPose"](
+                    hypothesis=T["vision_msgs/msg/ObjectHypothesis"](class_id="cup", score=0.9),
+                    pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                        pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                                                         orientation=T["geometry_msgs/msg/Quaternion"](
+                                                             x=0.0, y=0.0, z=0.0, w=1.0)),
+                        covariance=np.zeros(36)))
+                bbox = T["vision_msgs/msg/BoundingBox2D"](
+                    center=T["vision_msgs/msg/Pose2D"](position=T["vision_msgs/msg/Point2D"](x=10.0 + i, y=20.0),
+                                                       theta=0.0), size_x=4.0, size_y=6.0)
+                dets.append(T["vision_msgs/msg/Detection2D"](header=header, results=[hyp], bbox=bbox, id="7"))
+            writer.write(dc, ns, store.serialize_cdr(T["vision_msgs/msg/Detection2DArray"](header=header,
+                                                                                           detections=dets),
+                                                     "vision_msgs/msg/Detection2DArray"))
+            vec, quat = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+            tf = T["geometry_msgs/msg/TransformStamped"](header=header, child_frame_id="camera", transform=T[
+                "geometry_msgs/msg/Transform"](translation=vec(x=1.0, y=2.0, z=float(i)),
+                                               rotation=quat(x=0.0, y=0.0, z=1.0, w=0.0)))  # half turn about z
+            writer.write(pc, ns, store.serialize_cdr(tf, "geometry_msgs/msg/TransformStamped"))
+            writer.write(ac, ns + 1000, store.serialize_cdr(T["std_msgs/msg/Int32"](data=i // 10), "std_msgs/msg/Int32"))
+    mapping = parse_mapping("action: {topic: /skill, field: data}\nobjects: {topic: /detections, names: [cup, plate]}\n"
+                            "camera_pose: {topic: /tf_cam, field: transform}\n")
+    trial = import_bag(path, mapping).trial
+    assert trial.n_frames == 20 and set(trial.object_boxes) == {"cup", "plate"}
+    cup = trial.object_boxes["cup"]
+    np.testing.assert_allclose(cup[0], [8.0, 17.0, 12.0, 23.0])
+    np.testing.assert_allclose(cup[19], [27.0, 17.0, 31.0, 23.0])
+    assert np.isnan(cup[10:13]).all() and np.isfinite(np.delete(cup, [10, 11, 12], axis=0)).all()
+    assert np.isnan(trial.object_boxes["plate"]).all()  # named, never detected
+    assert trial.camera_poses is not None and trial.camera_poses.shape == (20, 4, 4)
+    np.testing.assert_allclose(trial.camera_poses[5], [[-1, 0, 0, 1], [0, -1, 0, 2], [0, 0, 1, 5], [0, 0, 0, 1]],
+                               atol=1e-12)

@@ -307,6 +307,7 @@ def _import(bag: _Bag, mapping: BagMapping, outcome: int | None, task: str | Non
         values = np.asarray(series["action"].values, dtype=np.float64)[o]
         per_frame = _fill_leading(resample_latest(np.asarray(series["action"].times)[o], values, frame_times))
         actions = np.rint(per_frame).astype(np.int64)
+    object_boxes, camera_poses = _boxes_and_poses(series, mapping, frame_times)
 
     # Times start at the first frame: reports then read "12.3 s into the trial", not a Unix time.
     origin = float(frame_times[0])
@@ -316,8 +317,37 @@ def _import(bag: _Bag, mapping: BagMapping, outcome: int | None, task: str | Non
     labels = Labels(outcome=outcome)
     trial = Trial(name=bag.path.stem, frame_times=frame_times, frames=frames, streams=streams,
                   joint_names=joint_names, actions=actions, labels=labels, task=task or mapping.task,
-                  robot=mapping.robot, path=bag.path)
+                  robot=mapping.robot, path=bag.path, object_boxes=object_boxes, camera_poses=camera_poses)
     return ImportResult(trial=trial, topics=topics, notes=notes, time_origin=origin)
+
+
+def _boxes_and_poses(series: dict[str, _Series], mapping: BagMapping,
+                     frame_times: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
+    """Per frame, the latest object boxes and camera pose at or before it (NaN boxes before the first
+    message and for objects it leaves out, as the live node has them; the first pose before the first)."""
+    boxes: dict[str, np.ndarray] = {}
+    if "objects" in series:
+        s = series["objects"]
+        o = _order(s.times)
+        times = np.asarray(s.times)[o]
+        values = [s.values[i] for i in o]
+        names = list(mapping.objects.names or []) if mapping.objects is not None else []
+        names += [n for v in values for n in v if n not in names]
+        idx = np.searchsorted(times, frame_times, side="right") - 1
+        for name in names:
+            arr = np.full((len(frame_times), 4), np.nan)
+            for f, i in enumerate(idx):
+                if i >= 0 and name in values[i]:
+                    arr[f] = values[i][name]
+            boxes[name] = arr
+    poses = None
+    if "camera_pose" in series:
+        s = series["camera_pose"]
+        o = _order(s.times)
+        times = np.asarray(s.times)[o]
+        idx = np.clip(np.searchsorted(times, frame_times, side="right") - 1, 0, len(o) - 1)
+        poses = np.stack([s.values[o[i]] for i in idx])
+    return boxes, poses
 
 
 def _joint_streams(s: _Series, source: JointSource, mapping: BagMapping) -> tuple[tuple[str, ...], dict[str, Stream]]:
