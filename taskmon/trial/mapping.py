@@ -44,7 +44,8 @@ class Source(_Strict):
                              description="ROS 2 message type of the topic (pkg/msg/Type), for live topics: a bag "
                              "knows its types; over DDS the subscriber must name them (default per section: "
                              "sensor_msgs/msg/Image, sensor_msgs/msg/JointState, geometry_msgs/msg/WrenchStamped, "
-                             "std_msgs/msg/Float64 or JointState with 'joint', std_msgs/msg/Int32).")
+                             "std_msgs/msg/Float64 or JointState with 'joint', std_msgs/msg/Int32, "
+                             "vision_msgs/msg/Detection2DArray, geometry_msgs/msg/PoseStamped).")
 
 
 class ImageSource(Source):
