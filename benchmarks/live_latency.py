@@ -9,7 +9,10 @@ per-action verdicts of the live report are compared with ``monitor_trial``
 (what ``taskmon monitor`` computes) on the same trial.
 
 - **video**: a simulated bookshelf_place trial with video at 30 Hz,
-  expectations + motion_expectation;
+  expectations + motion_expectation: the first test trial (failed ones first)
+  whose offline verdicts change without its object boxes and camera poses
+  (``verdict_rests_on_boxes``), published with them (``taskmon_trial``:
+  Detection2DArray, PoseStamped);
 - **birl**: the real BIRL bag ``day1_A02_collision_on_hand`` (action clock,
   about 100 Hz), expectations + hmm (skipped when ../shared/fixtures/real is
   absent).
@@ -55,6 +58,30 @@ def _cut(trial, seconds: float):
         keep = s.times <= end
         trial.streams[name] = Stream(s.times[keep], s.values[keep], s.names)
     return trial
+
+
+def box_dependent(task_name: str, models_dir: Path, data: Path, names: list[str]):
+    """The first trial (failed ones first) whose offline per-action verdicts change without its object boxes
+    and camera poses, with that flag; else the first trial and False."""
+    from taskmon.monitor.offline import monitor_trial
+    from taskmon.pipeline.models import load_models
+    from taskmon.task import load_task
+    from taskmon.trial.layouts import load_trial
+
+    task = load_task(task_name)
+    models = load_models(models_dir, task)
+    trials = [load_trial(data / n) for n in names]
+    for trial in sorted(trials, key=lambda t: (t.labels.outcome_name in (None, "nominal"), t.name)):
+        verdicts = []
+        for blind in (False, True):
+            t = load_trial(trial.path)
+            if blind:
+                t.object_boxes, t.camera_poses = {}, None
+            report = monitor_trial(task, models.detectors, t, expected_durations=models.expected_durations)
+            verdicts.append([(a.name, a.verdict) for a in report.actions])
+        if verdicts[0] != verdicts[1]:
+            return trial, True
+    return trials[0], False
 
 
 def run_one(label: str, task_name: str, models_dir: Path, trial, topics: str, domain: int, out: Path) -> dict:
@@ -150,7 +177,6 @@ def main() -> int:
     args = parser.parse_args()
     from taskmon.cli import main as taskmon
     from taskmon.ros2.dds import loopback_config
-    from taskmon.trial.layouts import load_trial
 
     os.environ.setdefault("CYCLONEDDS_URI", loopback_config())
     work = args.keep or Path(tempfile.mkdtemp(prefix="live_latency_"))
@@ -166,9 +192,11 @@ def main() -> int:
         taskmon(["-q", "fit", "--task", "bookshelf_place", "--trials", str(data), "--out", str(work / "sim_models"),
                  "--detectors", "expectations,motion_expectation", "--force"])
     split = json.loads((data / "split.json").read_text())
-    trial = load_trial(data / split["test"][0])
+    # a test trial whose verdict rests on its object boxes (and camera poses): what live must now carry
+    trial, rests = box_dependent("bookshelf_place", work / "sim_models", data, split["test"])
     results.append(run_one("video", "bookshelf_place", work / "sim_models", trial, "taskmon_trial",
                            150 + os.getpid() % 40, work / "out_video"))
+    results[-1].update(trial=trial.name, outcome=trial.labels.outcome_name, verdict_rests_on_boxes=rests)
     print(json.dumps(results[-1]), flush=True)
     if REAL.is_dir():
         from taskmon.trial.bags import import_bag, load_mapping
