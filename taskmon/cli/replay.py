@@ -14,7 +14,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("replay", help="publish a recorded trial or bag on ROS 2 topics (DDS), at recorded speed",
                        description="Publish a trial (video, joints, wrench, gripper, action id, object boxes, camera "
                        "pose) on the topics of a topic mapping, at its recorded speed, so `taskmon live` can be "
-                       "tried without a robot. A bag is read with --bag-mapping first. Needs the 'ros2' extra (cyclonedds).")
+                       "tried without a robot. A bag is read with --bag-mapping first. Needs the 'ros2' extra "
+                       "(cyclonedds).")
     p.add_argument("source", metavar="TRIAL_OR_BAG", type=Path, help="a trial folder, or a bag with --bag-mapping")
     p.add_argument("--topics", required=True, metavar="MAPPING",
                    help="topic mapping to publish on (bundled: taskmon_trial, taskmon_trial_sensors)")
