@@ -193,8 +193,9 @@ class ExpectationDetector(Detector):
         start = context.trial_start if context.trial_start else None
         score = violations_score(self.checker.frame(context.observation, context.action, start)
                                  + self.objects.frame(context.observation, context.action, start))
-        if self.checker.readings:  # each checked signal against its bound, for the report's evidence plots
-            score.details.extras["traces"] = self.checker.readings
+        readings = self.checker.readings + self.objects.readings
+        if readings:  # each checked signal (and object predicate) against its bound, for the evidence plots
+            score.details.extras["traces"] = readings
         return score
 
     def action_ended(self, action: ActionState, context: FrameContext | None) -> Score:

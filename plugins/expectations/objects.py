@@ -29,6 +29,13 @@ is projected from the URDF, the joint positions and the camera pose (the
 recorded pose, or forward kinematics to ``robot.camera.frame``) with
 :func:`taskmon.robot.projection.frame_box`, so ``near(obj, end_effector)``
 works on any robot with a URDF.
+
+For the report's evidence plots, :attr:`ObjectChecker.readings` holds each
+frame's predicate values against their thresholds in the trace format of
+:mod:`taskmon.report.traces` (the detector puts them in
+``ScoreDetails.extras["traces"]`` next to the signal readings), with the
+boxes each predicate read under ``objects`` so that the key frames can draw
+them.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from taskmon_plugins.expectations.rules import Violation
@@ -188,10 +196,12 @@ class ObjectChecker:
         self._ended: list[tuple[_Run, float]] = []
         self._last_time: float | None = None
         self._frame_period = 0.0
+        self.readings: list[dict[str, Any]] = []  # this frame's predicate values against their thresholds
 
     # -- per frame ----------------------------------------------------------------------------
     def frame(self, observation: Observation, action: ActionState,
               trial_start: float | None = None) -> list[Violation]:
+        self.readings = []
         if not self.rules:
             return []
         if self._trial_start is None:
@@ -233,6 +243,7 @@ class ObjectChecker:
         finite = math.isfinite(value)
         if finite:
             run.last_value[e.name] = value
+            self.readings.append(self._reading(e, value, boxes))
         if e.when == "always":
             margin = self._margin(e, value) if finite else 0.0
             if margin >= 0:
@@ -290,6 +301,41 @@ class ObjectChecker:
                     found.append(self._violation(e, "at_end", run.action, run.last_time, margin, value,
                                                  f"{self._state(e, value)} at the end of the action"))
         return found
+
+    # -- report traces --------------------------------------------------------------------------
+    @staticmethod
+    def _label(e: ObjectExpectation) -> str:
+        """What the predicate's number measures, short enough for a plot's axis."""
+        if e.predicate == "visible":
+            return f"{e.object} in view"
+        if e.predicate == "inside":
+            return f"{e.object} inside {e.target}"
+        if e.predicate == "near":
+            return f"{e.object} gap to {e.target or END_EFFECTOR}"
+        relative = f" vs {e.relative_to}" if e.relative_to else ""
+        return f"{e.object} displacement{relative}"
+
+    def _reading(self, e: ObjectExpectation, value: float, boxes: _FrameBoxes) -> dict[str, Any]:
+        """One trace sample in the format of :mod:`taskmon.report.traces`: the predicate's number against
+        its threshold, and under ``objects`` the boxes it read on this frame (the object, and the container,
+        region or object it is compared with), in an image of ``size``."""
+        unit = "fraction" if e.predicate in ("visible", "inside") else "px"
+        item: dict[str, Any] = {"name": e.name, "label": self._label(e), "value": float(value), "unit": unit,
+                                "above": e.threshold if e.at_least else None,
+                                "below": None if e.at_least else e.threshold, "when": e.when}
+        if boxes.size[0] > 0 and boxes.size[1] > 0:
+            named = {e.object: boxes.box(e.object)}
+            if e.predicate == "inside" and e.target:
+                named[e.target] = boxes.region(e.target)
+            elif e.predicate == "near":
+                named[e.target or END_EFFECTOR] = boxes.box(e.target or END_EFFECTOR)
+            elif e.relative_to:
+                named[e.relative_to] = boxes.box(e.relative_to)
+            found = {name: [float(v) for v in box] for name, box in named.items() if box is not None}
+            if found:
+                item["objects"] = found
+                item["size"] = [int(boxes.size[0]), int(boxes.size[1])]
+        return item
 
     # -- words ----------------------------------------------------------------------------------
     @staticmethod

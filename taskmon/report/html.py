@@ -17,10 +17,14 @@ or a server. From the top:
   every chart;
 - the evidence in physical units: each violated expectation's signal
   against its bound over the action (N, N·m, rad, ...), each deviating
-  region's motion against its nominal mean +- spread, from the signal
-  traces the detectors recorded (:mod:`taskmon.report.traces`);
+  region's motion against its nominal mean +- spread, each violated
+  object expectation's own number (inside fraction, gap or displacement in
+  px) against its threshold, from the signal traces the detectors recorded
+  (:mod:`taskmon.report.traces`);
 - the action timeline, the normalised score per detector, key frames at
-  and around the onset (regions drawn, the deviating one in red), what the
+  and around the onset (regions drawn, the deviating one in red; the boxes
+  of the objects a violated object expectation names, the object in red
+  and what it is compared with in amber), what the
   classifiers looked at, the per-action table and the monitor's health.
 
 The page's small script only wires the video to the charts; without it
@@ -40,7 +44,7 @@ import numpy as np
 from taskmon.atomic import write_text
 from taskmon.common import NOMINAL, UNKNOWN_FAILURE, UNMONITORED
 from taskmon.report.model import ActionReport, Report, SignalTrace
-from taskmon.report.traces import deviating_region, region_boxes
+from taskmon.report.traces import deviating_region, object_boxes, region_boxes
 from taskmon.report.video import plays_in_browsers
 from taskmon.trial.trial import Trial
 
@@ -452,7 +456,8 @@ def evidence_plots_html(report: Report, start: float, end: float, onset: float |
     blocks = []
     for trace in traces:
         indices = _window(trace, axis.t0, axis.t1)
-        what = ("expectation" if trace.kind == "bound" else "region check")
+        what = ("object expectation" if trace.objects else "expectation" if trace.kind == "bound"
+                else "region check")
         blocks.append(f"<figure class='trace'><figcaption><b>{esc(trace.label)}</b>"
                       f"{' in ' + esc(trace.unit) if trace.unit else ''} · {what} <code>{esc(trace.name)}</code> "
                       f"({esc(trace.detector)}) · {esc(_bound_words(trace, indices))}; red dots: where the check fails"
@@ -496,10 +501,57 @@ def key_frame_list(report: Report) -> list[tuple[int, str, bool]]:
     return sorted(items)
 
 
+def violated_object_checks(report: Report, time: float) -> set[str]:
+    """The object expectations (trace names) in the evidence of a failure whose span (the failed action and
+    its consequences) holds ``time``."""
+    names: set[str] = set()
+    if not any(tr.objects for tr in report.traces):
+        return names
+    for failure, consequences in stories(report):
+        end = max([failure.end] + [c.end for c in consequences])
+        if failure.start - 1e-9 <= time <= end + 1e-9:
+            names.update(tr.name for tr in evidence_traces(report, failure.start, end) if tr.objects)
+    return names
+
+
+OBJECT_RED, TARGET_AMBER = (230, 40, 40), (255, 190, 30)
+
+
+def _with_objects(report: Report, frame: int, image: np.ndarray, time: float, thick: int) -> None:
+    """Outline, in place, the boxes read on ``frame`` by the violated object expectations: the object they
+    name in red, the container, region or object it is compared with in amber, each labelled."""
+    import cv2
+
+    violated = violated_object_checks(report, time)
+    h, w = image.shape[:2]
+    drawn: set[str] = set()
+    for trace, named in object_boxes(report, frame):
+        if trace.name not in violated:
+            continue
+        size = trace.image_size or [w, h]
+        sx, sy = w / float(size[0]), h / float(size[1])
+        for i, (name, box) in enumerate(named.items()):
+            if name in drawn:
+                continue
+            drawn.add(name)
+            colour = OBJECT_RED if i == 0 else TARGET_AMBER
+            p0 = (int(box[0] * sx), int(box[1] * sy))
+            p1 = (int(box[2] * sx) - 1, int(box[3] * sy) - 1)
+            cv2.rectangle(image, p0, p1, colour, 2 * thick if i == 0 else thick)
+            scale = 0.3 * thick + 0.1
+            (tw, th), _ = cv2.getTextSize(name, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+            above, below = p0[1] - 3, p1[1] + th + 4  # the object's name below its box, the other's above
+            y = (below if below < h else above) if i == 0 else (above if above > th else min(below, h - 2))
+            x = int(np.clip(p0[0], 0, max(w - tw - 1, 0)))  # the whole name inside the image
+            cv2.putText(image, name, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 1, cv2.LINE_AA)
+
+
 def _with_regions(report: Report, frame: int, image: np.ndarray, time: float) -> np.ndarray:
-    """The frame with the regions measured on it outlined (the deviating one thick red), as RGB."""
+    """The frame with the regions measured on it outlined (the deviating one thick red) and the boxes of the
+    violated object expectations (see :func:`_with_objects`), as RGB."""
     boxes = region_boxes(report, frame)
-    if not boxes:
+    objects = [tr for tr, _ in object_boxes(report, frame)]
+    if not boxes and not objects:
         return image
     import cv2
 
@@ -507,8 +559,12 @@ def _with_regions(report: Report, frame: int, image: np.ndarray, time: float) ->
     if image.ndim == 2:
         image = np.stack([image] * 3, axis=-1)
     h, w = image.shape[:2]
-    deviating = deviating_region(report, frame, time)
     thick = max(1, w // 160)
+    if objects:
+        _with_objects(report, frame, image, time, thick)
+    if not boxes:
+        return image
+    deviating = deviating_region(report, frame, time)
     for trace, box in boxes:
         size = trace.image_size or [w, h]
         whole = box[0] <= 0 and box[1] <= 0 and box[2] >= size[0] and box[3] >= size[1]
@@ -648,10 +704,14 @@ def story_html(report: Report, failure: ActionReport, consequences: Sequence[Act
     who = f" · identified by {esc(_IDENTIFIED.get(failure.identified_by or '', failure.identified_by))}" \
         if failure.identified_by else ""
     calibrated = report.confidence_calibrated
+    override = ""
+    if failure.symbolic_verdict and failure.symbolic_verdict != failure.verdict:
+        override = (f"<p class='meta override'>The learned identifier overrode the task model's ranking, which "
+                    f"named <b>{esc(failure.symbolic_verdict.replace('_', ' '))}</b>.</p>")
     parts = [f'<div class="verdict fail story" data-t="{failure.onset if _finite(failure.onset) else failure.start}">'
              f"<h3>{headline}</h3>"
              f"<p class='meta'>{_confidence(failure.confidence, calibrated)}{who} · action ran "
-             f"{_at(failure.start, t0)} to {_at(failure.end, t0)}</p>{recovery}"]
+             f"{_at(failure.start, t0)} to {_at(failure.end, t0)}</p>{override}{recovery}"]
     evidence = _evidence_by_detector(failure, t0)
     if evidence:
         parts.append(f"<h4>Evidence</h4>{evidence}")

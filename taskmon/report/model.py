@@ -121,6 +121,9 @@ class SignalTrace(ReportModel):
     mean: list[float | None] = Field(default_factory=list, description="Nominal mean per sample (bands).")
     boxes: dict[str, list[float]] = Field(default_factory=dict, description="Frame -> region box [x0, y0, x1, y1] "
                                           "measured on that frame, in an image of image_size.")
+    objects: dict[str, dict[str, list[float]]] = Field(
+        default_factory=dict, description="Object checks: frame -> {object or region: box [x0, y0, x1, y1]} the "
+        "check read on that frame (the object and what it is compared with), in an image of image_size.")
     image_size: list[int] | None = None
     actions: list[str] = Field(default_factory=list, description="Actions in which it was checked.")
     frames_per_sample: int = Field(default=1, ge=1)

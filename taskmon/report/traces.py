@@ -11,7 +11,15 @@ checked on this frame::
      "above": 3.0, "below": None,    # a bound from the task YAML (either, both or none)
      "when": "always",               # for a bound: always (the default), eventually or at_end
      "mean": None, "spread": None,   # or a nominal band learned from nominal trials (mean +- spread)
-     "box": [x0, y0, x1, y1], "size": [w, h]}  # optional: the region measured, in an image of that size
+     "box": [x0, y0, x1, y1], "size": [w, h],  # optional: the region measured, in an image of that size
+     "objects": {"item": [x0, y0, x1, y1], ...}}  # optional: the object boxes the check read (same image)
+
+Object expectations (``taskmon_plugins.expectations.objects``) give the
+predicate's own number (inside fraction, gap in px, displacement in px)
+against its threshold as a bound, and under ``objects`` the boxes of the
+object and of the container, region or object it is compared with; the
+report draws those on the key frames of a failure whose evidence the
+check is.
 
 :class:`TraceRecorder` (the monitor owns one per trial) collects these into
 one :class:`~taskmon.report.model.SignalTrace` per (detector, name), with a
@@ -61,6 +69,7 @@ class _Series:
     upper: list[float | None] = field(default_factory=list)
     mean: list[float | None] = field(default_factory=list)
     boxes: dict[int, list[float]] = field(default_factory=dict)
+    objects: dict[int, dict[str, list[float]]] = field(default_factory=dict)
     size: list[int] | None = None
     actions: list[str] = field(default_factory=list)
 
@@ -82,6 +91,13 @@ class _Series:
         box = item.get("box")
         if isinstance(box, (list, tuple)) and len(box) == 4 and all(_number(v) is not None for v in box):
             self.boxes[int(frame)] = [float(v) for v in box]
+        named = item.get("objects")
+        if isinstance(named, Mapping):
+            found = {str(k): [float(v) for v in b] for k, b in named.items()
+                     if isinstance(b, (list, tuple)) and len(b) == 4 and all(_number(v) is not None for v in b)}
+            if found:
+                self.objects[int(frame)] = found
+        if int(frame) in self.boxes or int(frame) in self.objects:
             size = item.get("size")
             if isinstance(size, (list, tuple)) and len(size) == 2:
                 self.size = [int(size[0]), int(size[1])]
@@ -93,12 +109,15 @@ class _Series:
                 setattr(self, name, getattr(self, name)[::2])
             keep = sorted(self.boxes)[::2]
             self.boxes = {k: self.boxes[k] for k in keep}
+            keep = sorted(self.objects)[::2]
+            self.objects = {k: self.objects[k] for k in keep}
 
     def trace(self) -> SignalTrace:
         return SignalTrace(detector=self.detector, name=self.name, label=self.label, unit=self.unit,
                            kind=self.kind, when=self.when, times=self.times, values=self.values, lower=self.lower,
                            upper=self.upper, mean=self.mean if self.kind == "band" else [],
-                           boxes={str(k): v for k, v in self.boxes.items()}, image_size=self.size,
+                           boxes={str(k): v for k, v in self.boxes.items()},
+                           objects={str(k): v for k, v in self.objects.items()}, image_size=self.size,
                            actions=self.actions, frames_per_sample=self.step)
 
 
@@ -138,6 +157,12 @@ def region_boxes(report: Report, frame: int) -> list[tuple[SignalTrace, list[flo
     """(trace, box in its image's pixels) of every region measured on ``frame``."""
     key = str(frame)
     return [(tr, tr.boxes[key]) for tr in report.traces if key in tr.boxes]
+
+
+def object_boxes(report: Report, frame: int) -> list[tuple[SignalTrace, dict[str, list[float]]]]:
+    """(trace, {object: box in its image's pixels}) of every object check that read boxes on ``frame``."""
+    key = str(frame)
+    return [(tr, tr.objects[key]) for tr in report.traces if key in tr.objects]
 
 
 def deviating_region(report: Report, frame: int, time: float) -> str | None:
