@@ -53,7 +53,7 @@ def test_object_checks_are_traced_as_their_predicates_number_against_the_thresho
     assert set(inside.objects[str(frame)]) == {"object", "destination_container"}
     assert inside.image_size == [trial.frames[0].shape[1], trial.frames[0].shape[0]]
     item = inside.objects[str(frame)]["object"]
-    assert item == pytest.approx([float(v) for v in trial.object_boxes["object"][frame]])
+    assert item == pytest.approx([float(v) for v in trial.object_boxes["object"][frame]], abs=0.05)  # 0.1 px
 
 
 def test_a_placed_beside_report_plots_the_inside_fraction_with_the_violation_marked(pick):

@@ -331,7 +331,7 @@ class ObjectChecker:
                 named[e.target or END_EFFECTOR] = boxes.box(e.target or END_EFFECTOR)
             elif e.relative_to:
                 named[e.relative_to] = boxes.box(e.relative_to)
-            found = {name: [float(v) for v in box] for name, box in named.items() if box is not None}
+            found = {name: [round(float(v), 1) for v in box] for name, box in named.items() if box is not None}
             if found:
                 item["objects"] = found
                 item["size"] = [int(boxes.size[0]), int(boxes.size[1])]
