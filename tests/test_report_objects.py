@@ -21,6 +21,7 @@ from taskmon.report.html import (
 )
 from taskmon.report.model import Report
 from taskmon.report.traces import TraceRecorder, object_boxes
+from taskmon.report.video import write_annotated_video
 from taskmon.simulator.dataset import simulate_trial
 from taskmon.task.loading import load_task
 
@@ -127,3 +128,31 @@ def test_the_story_says_when_the_learned_identifier_overrode_the_task_models_ran
     assert text.count("overrode") == 1 and "which named <b>open</b>" in text
     agreed = failure.model_copy(update={"identified_by": "learned", "symbolic_verdict": "placed_beside"})
     assert "overrode" not in story_html(report, agreed, consequences, 0.0)
+
+
+def test_the_annotated_video_outlines_the_object_over_the_failure(pick, tmp_path):
+    import cv2
+
+    report, trial = pick["placed_beside"]
+    (failure, _), = stories(report)
+    onset = failure.onset_frame
+    path = write_annotated_video(report, trial, tmp_path / "annotated.mp4")
+    capture = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, image = capture.read()
+        if not ok:
+            break
+        frames.append(image)
+    assert len(frames) == trial.n_frames
+    banner = frames[0].shape[0] - 28 - trial.frames[0].shape[0]  # the image lies between banner and strip
+    (_, boxes), *_ = [(tr, b) for tr, b in object_boxes(report, onset) if tr.name == INSIDE]
+    x0, y0, x1, _ = (int(v) for v in boxes["object"])
+
+    def redness(image: np.ndarray, row: int) -> float:  # BGR: red over the larger of green and blue
+        edge = image[row, x0 + 2:x1 - 2].astype(float)
+        return float(np.mean(edge[:, 2] - np.maximum(edge[:, 0], edge[:, 1])))
+
+    assert redness(frames[onset], banner + y0) > 60  # the object's top edge in red, through the codec
+    raw = cv2.cvtColor(np.asarray(trial.frames[onset]), cv2.COLOR_RGB2BGR)
+    assert redness(raw, y0) < 20  # what the camera saw there is not red

@@ -501,28 +501,41 @@ def key_frame_list(report: Report) -> list[tuple[int, str, bool]]:
     return sorted(items)
 
 
-def violated_object_checks(report: Report, time: float) -> set[str]:
-    """The object expectations (trace names) in the evidence of a failure whose span (the failed action and
-    its consequences) holds ``time``."""
-    names: set[str] = set()
+ObjectSpans = list[tuple[float, float, frozenset[str]]]
+
+
+def object_check_spans(report: Report) -> ObjectSpans:
+    """(start, end, object expectations) per failure: the span of the failed action and its consequences,
+    and the object expectations (trace names) in its evidence; failures without one are left out."""
     if not any(tr.objects for tr in report.traces):
-        return names
+        return []
+    spans = []
     for failure, consequences in stories(report):
         end = max([failure.end] + [c.end for c in consequences])
-        if failure.start - 1e-9 <= time <= end + 1e-9:
-            names.update(tr.name for tr in evidence_traces(report, failure.start, end) if tr.objects)
-    return names
+        names = frozenset(tr.name for tr in evidence_traces(report, failure.start, end) if tr.objects)
+        if names:
+            spans.append((failure.start, end, names))
+    return spans
 
 
-OBJECT_RED, TARGET_AMBER = (230, 40, 40), (255, 190, 30)
+def violated_object_checks(report: Report, time: float, spans: ObjectSpans | None = None) -> set[str]:
+    """The object expectations in the evidence of a failure whose span holds ``time``."""
+    spans = object_check_spans(report) if spans is None else spans
+    return {n for start, end, names in spans if start - 1e-9 <= time <= end + 1e-9 for n in names}
 
 
-def _with_objects(report: Report, frame: int, image: np.ndarray, time: float, thick: int) -> None:
-    """Outline, in place, the boxes read on ``frame`` by the violated object expectations: the object they
-    name in red, the container, region or object it is compared with in amber, each labelled."""
+OBJECT_RED, TARGET_AMBER = (230, 40, 40), (255, 190, 30)  # RGB
+
+
+def draw_object_boxes(report: Report, frame: int, image: np.ndarray, violated: set[str], thick: int,
+                      bgr: bool = False) -> None:
+    """Outline, in place, the boxes read on ``frame`` by the ``violated`` object expectations: the object
+    they name in red, the container, region or object it is compared with in amber, each labelled.
+    ``image`` is the frame at any size (the boxes are scaled from their trace's image size)."""
     import cv2
 
-    violated = violated_object_checks(report, time)
+    if not violated:
+        return
     h, w = image.shape[:2]
     drawn: set[str] = set()
     for trace, named in object_boxes(report, frame):
@@ -535,6 +548,7 @@ def _with_objects(report: Report, frame: int, image: np.ndarray, time: float, th
                 continue
             drawn.add(name)
             colour = OBJECT_RED if i == 0 else TARGET_AMBER
+            colour = colour[::-1] if bgr else colour
             p0 = (int(box[0] * sx), int(box[1] * sy))
             p1 = (int(box[2] * sx) - 1, int(box[3] * sy) - 1)
             cv2.rectangle(image, p0, p1, colour, 2 * thick if i == 0 else thick)
@@ -548,7 +562,7 @@ def _with_objects(report: Report, frame: int, image: np.ndarray, time: float, th
 
 def _with_regions(report: Report, frame: int, image: np.ndarray, time: float) -> np.ndarray:
     """The frame with the regions measured on it outlined (the deviating one thick red) and the boxes of the
-    violated object expectations (see :func:`_with_objects`), as RGB."""
+    violated object expectations (see :func:`draw_object_boxes`), as RGB."""
     boxes = region_boxes(report, frame)
     objects = [tr for tr, _ in object_boxes(report, frame)]
     if not boxes and not objects:
@@ -561,7 +575,7 @@ def _with_regions(report: Report, frame: int, image: np.ndarray, time: float) ->
     h, w = image.shape[:2]
     thick = max(1, w // 160)
     if objects:
-        _with_objects(report, frame, image, time, thick)
+        draw_object_boxes(report, frame, image, violated_object_checks(report, time), thick)
     if not boxes:
         return image
     deviating = deviating_region(report, frame, time)

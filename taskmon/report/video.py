@@ -7,7 +7,10 @@ strip at the bottom with the action timeline and a cursor. A trial without
 video gets the same annotations on a plain background, so the video always
 has one frame per trial frame. The regions a detector measured (the
 ``box`` of its signal traces, :mod:`taskmon.report.traces`) are outlined,
-the one that deviates most after a failure's onset in red.
+the one that deviates most after a failure's onset in red; over a failure
+(its action and the actions folded into it) the boxes its violated object
+expectations read are drawn as on the key frames (the object in red, what
+it is compared with in amber).
 
 Written in a format browsers play, so that ``report.html`` embeds it with a
 ``<video>`` element: an ``.mp4`` path gets H.264 through PyAV (the
@@ -190,7 +193,7 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
     """
     import cv2
 
-    from taskmon.report.html import DETECTOR_COLOURS, action_colours
+    from taskmon.report.html import DETECTOR_COLOURS, action_colours, draw_object_boxes, object_check_spans
 
     out = Path(out_path)
     webm = out.suffix.lower() == ".webm"
@@ -236,6 +239,7 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
         if a.verdict != NOMINAL:
             cv2.rectangle(strip_img, (x0, 4), (max(x1, x0 + 1), strip - 5), (40, 40, 214), 2)
     font = cv2.FONT_HERSHEY_SIMPLEX
+    spans = object_check_spans(report)  # the violated object expectations whose boxes go on the frames
 
     def draw(tmp: Path) -> None:
         writer: Any
@@ -253,6 +257,10 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
                     image = cv2.cvtColor(np.asarray(trial.frames[i], dtype=np.uint8), cv2.COLOR_RGB2BGR)
                     canvas[banner:banner + h_img, :w] = cv2.resize(image, (w, h_img))
                 t = float(times[i])
+                violated = {n for start, end, names in spans if start - 1e-9 <= t <= end + 1e-9 for n in names}
+                if violated:
+                    draw_object_boxes(report, i, canvas[banner:banner + h_img], violated, max(1, w // 320),
+                                      bgr=True)
                 deviating = deviating_region(report, i, t)
                 for tr, box in region_boxes(report, i):
                     whole = tr.image_size is not None and box[0] <= 0 and box[1] <= 0 \
