@@ -34,7 +34,7 @@ def pick():
     out = {}
     for failure in ("placed_beside", None):
         trial = simulate_trial(task, 0, failure, video=True)
-        out[failure] = (monitor_trial(task, [ExpectationDetector(task)], trial), trial)
+        out[failure] = (monitor_trial(task, [ExpectationDetector(task)], trial, with_frames=True), trial)
     return out
 
 
@@ -130,10 +130,22 @@ def test_the_story_says_when_the_learned_identifier_overrode_the_task_models_ran
     assert "overrode" not in story_html(report, agreed, consequences, 0.0)
 
 
-def test_the_annotated_video_outlines_the_object_over_the_failure(pick, tmp_path):
+@pytest.fixture(scope="module")
+def small_without_frames():
+    """A trial recorded at half the task camera's size, monitored without reading its frames (the expectation
+    detector needs none): the boxes are in the recording's pixels and the report must not scale them."""
+    task = load_task("armbench_pick_place")
+    trial = simulate_trial(task, 0, "placed_beside", size=(160, 120), video=True)
+    return monitor_trial(task, [ExpectationDetector(task)], trial, with_frames=False), trial
+
+
+@pytest.mark.parametrize("case", ["camera_size", "half_size_without_frames"])
+def test_the_annotated_video_outlines_the_object_over_the_failure(pick, small_without_frames, case, tmp_path):
     import cv2
 
-    report, trial = pick["placed_beside"]
+    report, trial = pick["placed_beside"] if case == "camera_size" else small_without_frames
+    inside = next(t for t in report.traces if t.name == INSIDE)
+    assert inside.image_size == ([320, 240] if case == "camera_size" else None)
     (failure, _), = stories(report)
     onset = failure.onset_frame
     path = write_annotated_video(report, trial, tmp_path / "annotated.mp4")
@@ -145,14 +157,17 @@ def test_the_annotated_video_outlines_the_object_over_the_failure(pick, tmp_path
             break
         frames.append(image)
     assert len(frames) == trial.n_frames
-    banner = frames[0].shape[0] - 28 - trial.frames[0].shape[0]  # the image lies between banner and strip
+    scale = frames[0].shape[1] / trial.frames[0].shape[1]  # the video is at least 320 wide
+    banner = frames[0].shape[0] - 28 - round(trial.frames[0].shape[0] * scale)  # the image: banner to strip
     (_, boxes), *_ = [(tr, b) for tr, b in object_boxes(report, onset) if tr.name == INSIDE]
     x0, y0, x1, _ = (int(v) for v in boxes["object"])
 
-    def redness(image: np.ndarray, row: int) -> float:  # BGR: red over the larger of green and blue
-        edge = image[row, x0 + 2:x1 - 2].astype(float)
+    def redness(image: np.ndarray, row: int, s: float) -> float:  # BGR: red over the larger of green and blue
+        edge = image[row, int(x0 * s) + 2:int(x1 * s) - 2].astype(float)
         return float(np.mean(edge[:, 2] - np.maximum(edge[:, 0], edge[:, 1])))
 
-    assert redness(frames[onset], banner + y0) > 60  # the object's top edge in red, through the codec
+    assert redness(frames[onset], banner + int(y0 * scale) + 1, scale) > 60  # the object's top edge, in red
     raw = cv2.cvtColor(np.asarray(trial.frames[onset]), cv2.COLOR_RGB2BGR)
-    assert redness(raw, y0) < 20  # what the camera saw there is not red
+    assert redness(raw, y0, 1.0) < 20  # what the camera saw there is not red
+    key = _with_regions(report, onset, np.asarray(trial.frames[onset]), float(trial.frame_times[onset]))
+    assert tuple(key[max(y0, 0) + 1, (x0 + x1) // 2]) == OBJECT_RED  # and on the key frame, at its own size

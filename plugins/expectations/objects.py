@@ -318,22 +318,23 @@ class ObjectChecker:
     def _reading(self, e: ObjectExpectation, value: float, boxes: _FrameBoxes) -> dict[str, Any]:
         """One trace sample in the format of :mod:`taskmon.report.traces`: the predicate's number against
         its threshold, and under ``objects`` the boxes it read on this frame (the object, and the container,
-        region or object it is compared with), in an image of ``size``."""
+        region or object it is compared with), in the pixels of the trial's own images: ``size`` when the frame
+        was read, else left out (the report then takes the size of the frames it draws on)."""
         unit = "fraction" if e.predicate in ("visible", "inside") else "px"
         item: dict[str, Any] = {"name": e.name, "label": self._label(e), "value": float(value), "unit": unit,
                                 "above": e.threshold if e.at_least else None,
                                 "below": None if e.at_least else e.threshold, "when": e.when}
-        if boxes.size[0] > 0 and boxes.size[1] > 0:
-            named = {e.object: boxes.box(e.object)}
-            if e.predicate == "inside" and e.target:
-                named[e.target] = boxes.region(e.target)
-            elif e.predicate == "near":
-                named[e.target or END_EFFECTOR] = boxes.box(e.target or END_EFFECTOR)
-            elif e.relative_to:
-                named[e.relative_to] = boxes.box(e.relative_to)
-            found = {name: [round(float(v), 1) for v in box] for name, box in named.items() if box is not None}
-            if found:
-                item["objects"] = found
+        named = {e.object: boxes.box(e.object)}
+        if e.predicate == "inside" and e.target:
+            named[e.target] = boxes.region(e.target)
+        elif e.predicate == "near":
+            named[e.target or END_EFFECTOR] = boxes.box(e.target or END_EFFECTOR)
+        elif e.relative_to:
+            named[e.relative_to] = boxes.box(e.relative_to)
+        found = {name: [round(float(v), 1) for v in box] for name, box in named.items() if box is not None}
+        if found:
+            item["objects"] = found
+            if boxes.observation.frame is not None:
                 item["size"] = [int(boxes.size[0]), int(boxes.size[1])]
         return item
 

@@ -528,10 +528,11 @@ OBJECT_RED, TARGET_AMBER = (230, 40, 40), (255, 190, 30)  # RGB
 
 
 def draw_object_boxes(report: Report, frame: int, image: np.ndarray, violated: set[str], thick: int,
-                      bgr: bool = False) -> None:
+                      bgr: bool = False, source_size: Sequence[int] | None = None) -> None:
     """Outline, in place, the boxes read on ``frame`` by the ``violated`` object expectations: the object
     they name in red, the container, region or object it is compared with in amber, each labelled.
-    ``image`` is the frame at any size (the boxes are scaled from their trace's image size)."""
+    ``image`` is the frame at any size: the boxes are scaled from their trace's image size, else from
+    ``source_size`` (the trial's frames, when ``image`` is a resized one), else taken as ``image``'s pixels."""
     import cv2
 
     if not violated:
@@ -541,7 +542,7 @@ def draw_object_boxes(report: Report, frame: int, image: np.ndarray, violated: s
     for trace, named in object_boxes(report, frame):
         if trace.name not in violated:
             continue
-        size = trace.image_size or [w, h]
+        size = trace.image_size or source_size or [w, h]
         sx, sy = w / float(size[0]), h / float(size[1])
         for i, (name, box) in enumerate(named.items()):
             if name in drawn:

@@ -259,8 +259,8 @@ def write_annotated_video(report: Report, trial: Trial, out_path: str | Path, fp
                 t = float(times[i])
                 violated = {n for start, end, names in spans if start - 1e-9 <= t <= end + 1e-9 for n in names}
                 if violated:
-                    draw_object_boxes(report, i, canvas[banner:banner + h_img], violated, max(1, w // 320),
-                                      bgr=True)
+                    draw_object_boxes(report, i, canvas[banner:banner + h_img, :], violated, max(1, w // 320),
+                                      bgr=True, source_size=(w0, h0))
                 deviating = deviating_region(report, i, t)
                 for tr, box in region_boxes(report, i):
                     whole = tr.image_size is not None and box[0] <= 0 and box[1] <= 0 \
