@@ -561,7 +561,8 @@ def draw_object_boxes(report: Report, frame: int, image: np.ndarray, violated: s
             cv2.putText(image, name, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 1, cv2.LINE_AA)
 
 
-def _with_regions(report: Report, frame: int, image: np.ndarray, time: float) -> np.ndarray:
+def _with_regions(report: Report, frame: int, image: np.ndarray, time: float,
+                  spans: ObjectSpans | None = None) -> np.ndarray:
     """The frame with the regions measured on it outlined (the deviating one thick red) and the boxes of the
     violated object expectations (see :func:`draw_object_boxes`), as RGB."""
     boxes = region_boxes(report, frame)
@@ -576,7 +577,7 @@ def _with_regions(report: Report, frame: int, image: np.ndarray, time: float) ->
     h, w = image.shape[:2]
     thick = max(1, w // 160)
     if objects:
-        draw_object_boxes(report, frame, image, violated_object_checks(report, time), thick)
+        draw_object_boxes(report, frame, image, violated_object_checks(report, time, spans), thick)
     if not boxes:
         return image
     deviating = deviating_region(report, frame, time)
@@ -617,12 +618,13 @@ def key_frames_html(report: Report, trial: Trial | None, t0: float) -> str:
     if trial is None or trial.frames is None:
         return "<p class='muted'>This trial has no video: no key frames.</p>"
     cells = []
+    spans = object_check_spans(report)
     for frame, caption, onset in key_frame_list(report):
         if not 0 <= frame < len(trial.frames):
             continue
         t = float(trial.frame_times[frame]) if frame < trial.n_frames else float("nan")
         try:
-            uri = jpeg_data_uri(_with_regions(report, frame, trial.frames[frame], t))
+            uri = jpeg_data_uri(_with_regions(report, frame, trial.frames[frame], t, spans))
         except Exception as exc:  # noqa: BLE001 - a bad frame must not lose the whole report
             cells.append(f"<figure><figcaption>frame {frame}: cannot decode ({esc(exc)})</figcaption></figure>")
             continue
