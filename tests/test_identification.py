@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from toy_monitoring import WeightDetector, toy_task, toy_trial
+from toy_monitoring import fitted_weight, toy_task, toy_trial
 
 from taskmon.monitor.fusion import Fired, action_verdict
 from taskmon.monitor.identification import CheckEvidence
@@ -23,14 +23,6 @@ from taskmon.monitor.monitor import Monitor
 from taskmon.monitor.offline import monitor_trial
 from taskmon.observation import observations_from_trial
 from taskmon.task.model import TaskModel
-
-
-def fitted_weight(task):
-    detector = WeightDetector(task, instance_name="weight")
-    nominal = [toy_trial(f"n{i}", seed=i) for i in range(8)]
-    detector.fit(nominal)
-    detector.calibrate(nominal, target_fpr=0.0)
-    return detector
 
 
 def lasting_task(**mode_changes) -> TaskModel:

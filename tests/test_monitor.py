@@ -13,7 +13,7 @@ from toy_monitoring import (
     FakeClock,
     RaisingDetector,
     SlowDetector,
-    WeightDetector,
+    fitted_weight,
     toy_task,
     toy_trial,
 )
@@ -24,14 +24,6 @@ from taskmon.monitor.offline import monitor_trial
 from taskmon.observation import Observation, observations_from_trial
 from taskmon.report.model import Report
 from taskmon.tracking.timeline import TimelineTracker
-
-
-def fitted_weight(task):
-    detector = WeightDetector(task, instance_name="weight")
-    nominal = [toy_trial(f"n{i}", seed=i) for i in range(8)]
-    detector.fit(nominal)
-    detector.calibrate(nominal, target_fpr=0.0)
-    return detector
 
 
 def test_nominal_trial_is_nominal_in_every_action():

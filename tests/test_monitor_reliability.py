@@ -10,7 +10,7 @@ from typing import ClassVar
 import py_trees
 import pytest
 from py_trees.common import Status
-from toy_monitoring import WeightDetector, toy_task, toy_trial
+from toy_monitoring import fitted_weight, toy_task, toy_trial
 
 from taskmon.common import UNMONITORED, Level
 from taskmon.detectors.contract import Detector, FrameContext, Score
@@ -19,14 +19,6 @@ from taskmon.monitor.offline import monitor_trial
 from taskmon.monitor.watchdog import Busy, CallRunner, Stalled
 from taskmon.observation import Observation, observations_from_trial
 from taskmon.tracking.guard import MonitorGuard
-
-
-def fitted_weight(task):
-    detector = WeightDetector(task, instance_name="weight")
-    nominal = [toy_trial(f"n{i}", seed=i) for i in range(8)]
-    detector.fit(nominal)
-    detector.calibrate(nominal, target_fpr=0.0)
-    return detector
 
 
 class StallingDetector(Detector):

@@ -200,3 +200,12 @@ class ConstantDetector(Detector):
 def installed(*classes: type[Detector]) -> list[InstalledDetector]:
     """Entries for monkeypatching ``installed_detectors`` so that toy classes look installed."""
     return [InstalledDetector(c.name, f"tests:{c.__name__}", "taskmon-tests", "0", c) for c in classes]
+
+
+def fitted_weight(task: TaskModel) -> WeightDetector:
+    """The toy weight detector fitted and calibrated on 8 nominal toy trials."""
+    detector = WeightDetector(task, instance_name="weight")
+    nominal = [toy_trial(f"n{i}", seed=i) for i in range(8)]
+    detector.fit(nominal)
+    detector.calibrate(nominal, target_fpr=0.0)
+    return detector
