@@ -206,6 +206,22 @@ def _alive(pid: int) -> bool:
     return True
 
 
+#: descriptors of the output locks this process holds: a forked worker closes its copies, so that a worker
+#: outliving a killed run does not keep the run's lock (flock is dropped when every copy is closed)
+_HELD_LOCKS: set[int] = set()
+
+
+def _close_inherited_locks() -> None:
+    for fd in list(_HELD_LOCKS):
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    _HELD_LOCKS.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_close_inherited_locks)
+
+
 def _take_lock_file(path: Path, folder: Path) -> int:
     """Open lock file ``path`` of ``folder`` and hold an exclusive lock on it; raise TaskmonError naming the
     holder when it is held."""
@@ -295,6 +311,7 @@ def output_lock(folder: str | Path, command: str) -> Iterator[Path]:
     except OSError as exc:
         raise _write_error(path, exc) from None
     fd = _take_lock_file(path, Path(folder))
+    _HELD_LOCKS.add(fd)
     try:
         remove_stale_temporaries(folder)
         holder = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
@@ -312,4 +329,5 @@ def output_lock(folder: str | Path, command: str) -> Iterator[Path]:
             import fcntl
 
             fcntl.flock(fd, fcntl.LOCK_UN)  # also for forked workers that share the descriptor
+        _HELD_LOCKS.discard(fd)
         os.close(fd)

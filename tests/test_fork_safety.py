@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 
@@ -44,3 +45,37 @@ def test_a_forked_worker_reads_and_drops_a_video_the_parent_had_open(tmp_path):
     assert child.exitcode == 0
     assert queue.get(timeout=5) == parent_frame.shape
     assert source[4].shape == parent_frame.shape  # the parent's reader still works
+
+
+SCRIPT = """
+import os, signal, sys, time
+from taskmon.atomic import output_lock
+with output_lock(sys.argv[1], "taskmon test"):
+    pid = os.fork()
+    if pid == 0:  # a worker that outlives the run (its output closed, so the test does not wait on it)
+        os.close(1)
+        os.close(2)
+        time.sleep(60)
+        os._exit(0)
+    print(pid, flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)  # the run is killed while its worker goes on
+"""
+
+
+def test_a_worker_outliving_a_killed_run_does_not_keep_its_output_lock(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    from taskmon.atomic import output_lock
+
+    out = tmp_path / "reports"
+    done = subprocess.run([sys.executable, "-c", SCRIPT, str(out)], capture_output=True, text=True, timeout=60)
+    worker = int(done.stdout.split()[0])
+    try:
+        os.kill(worker, 0)  # the worker is still running
+        with output_lock(out, "taskmon monitor"):  # and yet a new run takes the killed run's lock over
+            pass
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(worker, signal.SIGKILL)

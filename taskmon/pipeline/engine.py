@@ -168,10 +168,23 @@ def _run_serial(work: Callable[[Any, Any], Any], shared: Any, items: list[Any], 
 _WORKER_SHARED: dict[str, Any] = {}
 
 
+def _die_with_parent() -> None:
+    """Linux: a worker gets SIGTERM when the run that started it dies (a killed run leaves no orphans)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - without it a worker ends with its trial
+        pass
+
+
 def _worker_start(shared: Any) -> None:
     """In each worker: keep the shared inputs, leave Ctrl-C to the parent, one thread per worker."""
     _WORKER_SHARED["shared"] = shared
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
     # torch: one thread, which also keeps a forked worker out of the parent's OpenMP pool (not fork-safe).
     # Not cv2.setNumThreads: reconfiguring OpenCV's pool joins threads that exist only in the parent (a hang).
     torch = sys.modules.get("torch")
