@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from taskmon_plugins.expectations.rules import Violation
+from taskmon_plugins.expectations.rules import RunEnds, Violation
 
 from taskmon.errors import TaskmonError
 from taskmon.observation import ActionState, Observation
@@ -165,7 +165,7 @@ class _Run:
     finished: bool = False
 
 
-class ObjectChecker:
+class ObjectChecker(RunEnds):
     """Streams observations through a task's object expectations (see the module docstring).
 
     It follows the running action the way :class:`~taskmon_plugins.expectations.rules.ExpectationChecker`
@@ -268,25 +268,7 @@ class ObjectChecker:
             return [run.missed[e.name]]
         return []  # at_end: when the action ends
 
-    # -- action end ---------------------------------------------------------------------------
-    def action_ended(self, end_time: float | None = None) -> list[Violation]:
-        """End-of-action violations (``at_end``, ``eventually`` never met) of the run that just ended."""
-        if self._ended:
-            run, end = self._ended.pop(0)
-        elif self._run is not None and not self._run.finished:
-            run = self._run
-            end = end_time if end_time is not None and end_time > run.last_time + _EPS \
-                else run.last_time + self._frame_period
-        else:
-            return []
-        return self._finish(run, end)
-
-    def trial_ended(self) -> list[Violation]:
-        run = self._run
-        if run is None or run.finished:
-            return []
-        return self._finish(run, run.last_time + self._frame_period)
-
+    # -- action end: RunEnds.action_ended / trial_ended call _finish -----------------------
     def _finish(self, run: _Run, end: float) -> list[Violation]:
         run.finished = True
         found: list[Violation] = []

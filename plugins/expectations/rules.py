@@ -123,7 +123,47 @@ class _Run:
     finished: bool = False
 
 
-class ExpectationChecker:
+class RunEnds:
+    """When a checker's runs of an action end, for the end-of-action checks (``_finish``).
+
+    Shared by :class:`ExpectationChecker` and the object expectations: a run
+    ends at the next action's first frame (queued in ``_ended`` by ``frame``)
+    or, for the running one, one frame period after its last frame.
+    """
+
+    _ended: list[tuple[Any, float]]
+    _run: Any
+    _frame_period: float
+
+    def action_ended(self, end_time: float | None = None) -> list[Violation]:
+        """End-of-action violations of the run that just ended (or of the running one at trial end).
+
+        Each run is finished once, however often this is called.
+        """
+        if self._ended:
+            run, end = self._ended.pop(0)
+        elif self._run is not None and not self._run.finished:
+            run = self._run
+            # called with the action's last frame (the next one not seen yet): the action lasts until
+            # the next frame, one frame period later; called with the next action's first frame: its time
+            end = end_time if end_time is not None and end_time > run.last_time + _EPS \
+                else run.last_time + self._frame_period
+        else:
+            return []
+        return self._finish(run, end)
+
+    def trial_ended(self) -> list[Violation]:
+        """End-of-action violations of the action running when the trial ended."""
+        run = self._run
+        if run is None or run.finished:
+            return []
+        return self._finish(run, run.last_time + self._frame_period)
+
+    def _finish(self, run: Any, end: float) -> list[Violation]:
+        raise NotImplementedError
+
+
+class ExpectationChecker(RunEnds):
     """Streams observations through a task's expectations; see the module docstring."""
 
     def __init__(self, task: TaskModel, joint_names: tuple[str, ...] = (), check_order: bool = True,
@@ -286,34 +326,7 @@ class ExpectationChecker:
             f"{e.within_s:.2f} s of the start of the action ({closest}"
             + (f", margin {_signed(margin, unit)})" if math.isfinite(margin) else ")"))
 
-    # -- action end -----------------------------------------------------------------------
-    def action_ended(self, end_time: float | None = None) -> list[Violation]:
-        """End-of-action violations of the run that just ended (or of the running one at trial end).
-
-        Too short, ``at_end`` bounds, and ``eventually`` bounds that never
-        held before an action shorter than its deadline ended. Each run is
-        finished once, however often this is called.
-        """
-        if self._ended:
-            run, next_start = self._ended.pop(0)
-            end = next_start
-        elif self._run is not None and not self._run.finished:
-            run = self._run
-            # called with the action's last frame (the next one not seen yet): the action lasts until
-            # the next frame, one frame period later; called with the next action's first frame: its time
-            end = end_time if end_time is not None and end_time > run.last_time + _EPS \
-                else run.last_time + self._frame_period
-        else:
-            return []
-        return self._finish(run, end)
-
-    def trial_ended(self) -> list[Violation]:
-        """End-of-action violations of the action running when the trial ended."""
-        run = self._run
-        if run is None or run.finished:
-            return []
-        return self._finish(run, run.last_time + self._frame_period)
-
+    # -- action end: RunEnds.action_ended / trial_ended call _finish -----------------------
     def _finish(self, run: _Run, end: float) -> list[Violation]:
         run.finished = True
         found: list[Violation] = []
