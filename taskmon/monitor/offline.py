@@ -37,6 +37,14 @@ def monitor_trial(task: TaskModel, detectors: Sequence[Detector], trial: Trial, 
         expected_durations = learned_durations(detectors)
     monitor = Monitor(task, detectors, tracker or tracker_for(task, trial, expected_durations),
                       trial_name=trial.name, **monitor_options)
+    return run_monitor(monitor, trial, on_frame=on_frame, with_frames=with_frames)
+
+
+def run_monitor(monitor: Monitor, trial: Trial, *, on_frame: Callable[[FrameVerdict], None] | None = None,
+                with_frames: bool | None = None) -> Report:
+    """Feed a recorded trial through a built monitor and return its report (the body of :func:`monitor_trial`,
+    for callers that keep the monitor to read more than the report)."""
+    task, detectors = monitor.task, monitor.detectors
     frames = needs_frames(detectors) if with_frames is None else with_frames
     shared = monitor.frames.cache.store is not None  # inside shared_features: features kept between runs
     if shared:

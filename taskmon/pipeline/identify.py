@@ -29,7 +29,7 @@ from taskmon.detectors.contract import Detector
 from taskmon.errors import ModelFileError
 from taskmon.monitor.learned import Identification, fit_confidence, fit_identifier
 from taskmon.monitor.monitor import Monitor
-from taskmon.observation import observations_from_trial
+from taskmon.monitor.offline import run_monitor
 from taskmon.task.model import TaskModel
 from taskmon.tracking.timeline import tracker_for
 from taskmon.trial.trial import Trial
@@ -50,11 +50,7 @@ def _monitor(task: TaskModel, detectors: Sequence[Detector], trial: Trial, durat
              identification: Identification | None) -> tuple[Any, Monitor]:
     monitor = Monitor(task, detectors, tracker_for(task, trial, durations), trial_name=trial.name,
                       identification=identification)
-    from taskmon.detectors.frames import needs_frames
-
-    for observation in observations_from_trial(trial, with_frames=needs_frames(detectors)):
-        monitor.step(observation)
-    return monitor.finish(), monitor
+    return run_monitor(monitor, trial), monitor
 
 
 def learn_identification(task: TaskModel, detectors: Sequence[Detector], labelled: Sequence[Trial],
