@@ -280,3 +280,71 @@ def test_fit_on_workers_with_the_disk_cache_gives_the_thresholds_of_a_serial_fit
     serial = _thresholds(tmp_path / "serial")
     assert serial == _thresholds(tmp_path / "pooled") == _thresholds(tmp_path / "again")
     assert set(serial) == {"camera_residual", "body_residual"} and all(serial.values())
+
+
+# -- fit: a reproducible detector's fitted state from the disk cache ----------------------------------------
+def _flow_predictor(task, **config):
+    from taskmon_plugins.motion.flow_prediction import FlowPredictionDetector
+
+    detector = FlowPredictionDetector(task, {**FlowPredictionDetector.check_config, **config})
+    detector.expected_durations = {0: 1.0}
+    return detector
+
+
+def test_a_second_fit_of_the_flow_predictor_on_the_same_trials_reads_its_weights_from_the_disk_cache(sim, tmp_path):
+    pytest.importorskip("cv2")
+    pytest.importorskip("torch")
+    from taskmon import load_task
+    from taskmon.detectors.fitted import fit_detector
+    from taskmon.features.store import FeatureStore, shared_features
+    from taskmon.trial.layouts import load_trial
+
+    task = load_task("bookshelf_place")
+    trials = [load_trial(p) for p in sorted((sim / "data").glob("trial_*"))[:3]]
+    cache = DiskCache(tmp_path / "cache")
+
+    def fit(detector, on) -> bool:
+        with shared_features(FeatureStore(disk=cache)):
+            return fit_detector(detector, on)
+
+    first, second = _flow_predictor(task), _flow_predictor(task)
+    assert fit(first, trials) is False  # trained, and its state written
+    assert fit(second, trials) is True  # read back, not trained
+    assert second.fitted and second.train_losses == first.train_losses
+    a, b = first.state_tensors(), second.state_tensors()
+    assert a and a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    # the same weights a fresh training gives (the fit is reproducible), so the cache changes nothing
+    with shared_features(FeatureStore()):  # no disk: always trains
+        fresh = _flow_predictor(task)
+        assert fit_detector(fresh, trials) is False
+    assert all(np.array_equal(a[k], fresh.state_tensors()[k]) for k in a)
+    # other trials, another seed, or an unreproducible setting (torch's thread count) train again
+    assert fit(_flow_predictor(task), trials[:2]) is False
+    assert fit(_flow_predictor(task, seed=1), trials) is False
+    assert fit(_flow_predictor(task, train_threads=0), trials) is False
+    assert fit(_flow_predictor(task, train_threads=0), trials) is False  # and nothing was stored for it
+
+
+def test_a_damaged_fitted_state_in_the_cache_is_trained_again(sim, tmp_path):
+    pytest.importorskip("cv2")
+    pytest.importorskip("torch")
+    from taskmon import load_task
+    from taskmon.detectors.fitted import fit_detector, fit_key
+    from taskmon.features.store import FeatureStore, shared_features
+    from taskmon.trial.layouts import load_trial
+
+    task = load_task("bookshelf_place")
+    trials = [load_trial(p) for p in sorted((sim / "data").glob("trial_*"))[:2]]
+    cache = DiskCache(tmp_path / "cache")
+    with shared_features(FeatureStore(disk=cache)):
+        trained = _flow_predictor(task)
+        fit_detector(trained, trials)
+        key = fit_key(trained, trials)
+        state = cache.get(key)
+        name = next(iter(state["tensors"]))
+        state["tensors"][name] = state["tensors"][name][..., :1]  # the wrong shape for the network
+        cache.put(key, state)
+        again = _flow_predictor(task)
+        assert fit_detector(again, trials) is False  # refused, trained, and stored right
+        assert all(np.array_equal(v, again.state_tensors()[k]) for k, v in trained.state_tensors().items())
+        assert fit_detector(_flow_predictor(task), trials) is True

@@ -17,6 +17,7 @@ trial duplicates the second (never a fake +15 px frame).
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from collections.abc import Iterator, Mapping, Sequence
@@ -37,6 +38,8 @@ from taskmon.errors import TaskmonError
 from taskmon.features.cache import FeatureCache
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
+
+log = logging.getLogger(__name__)
 
 
 @contextmanager
@@ -110,6 +113,11 @@ class FlowPredictionDetector(Detector):
         self.noise = torch.randn(max(self.M, 1), self.network_config.latent, generator=generator)
         self.history: deque[np.ndarray] = deque(maxlen=self.A + self.B + 1)
         self.train_losses: list[float] = []
+        self.cut_short = False  # the last training stopped at max_train_s, before its epochs were done
+
+    def fit_is_reproducible(self) -> bool:
+        """One training thread, seeded, all epochs run: the same trials give bit-identical weights."""
+        return self.config.model == "punet" and int(self.config.train_threads) == 1 and not self.cut_short
 
     def reset(self) -> None:
         self.history.clear()
@@ -174,6 +182,7 @@ class FlowPredictionDetector(Detector):
         schedule = torch.optim.lr_scheduler.ExponentialLR(optimiser, gamma=cfg.lr_decay)
         self.net.train()
         self.train_losses = []
+        self.cut_short = False
         start = time.perf_counter()
         for epoch in range(cfg.epochs):
             order = rng.permutation(len(targets))
@@ -199,7 +208,10 @@ class FlowPredictionDetector(Detector):
             self.train_losses.append(total / max(batches, 1))
             if progress:
                 progress(epoch + 1, cfg.epochs)
-            if time_budget_s is not None and time.perf_counter() - start > time_budget_s:
+            if time_budget_s is not None and time.perf_counter() - start > time_budget_s and epoch + 1 < cfg.epochs:
+                self.cut_short = True
+                log.warning("%s: training stopped at max_train_s=%g after %d of %d epochs", self.instance_name,
+                            time_budget_s, epoch + 1, cfg.epochs)
                 break
         self.net.eval()
         self.fitted = True

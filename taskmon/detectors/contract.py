@@ -25,6 +25,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from taskmon.detectors.config import DetectorConfig
+from taskmon.detectors.fitted import fit_detector
 from taskmon.detectors.frames import FrameContext, needs_frames, replay_trial
 from taskmon.detectors.score import (
     DEFAULT_TARGET_FPR,
@@ -175,6 +176,13 @@ class Detector(LearnedState, ABC):
         """Learn from trials (nominal only unless ``learns_from_failures``)."""
         self.fitted = True
 
+    def fit_is_reproducible(self) -> bool:
+        """The fit is a pure function of the trials, the config, the task and the code (fixed seeds, fixed
+        thread counts, not cut short by a time budget): asked before the fit (may its state come from the
+        disk cache?) and after it (may the state go there?). Default False; a detector whose training
+        is expensive and deterministic returns True (:mod:`taskmon.detectors.fitted`)."""
+        return False
+
     def reset(self) -> None:
         """A new trial starts: forget per-trial state."""
 
@@ -285,7 +293,7 @@ class Detector(LearnedState, ABC):
         for k in range(folds):
             copy = type(self)(self.task, self.config.model_dump(), instance_name=self.instance_name)
             copy.expected_durations = dict(self.expected_durations)
-            copy.fit([t for i, t in enumerate(trials) if i % folds != k])
+            fit_detector(copy, [t for i, t in enumerate(trials) if i % folds != k])
             out.extend(copy.trial_scores(trials[i], out_of_fold=True) for i in range(k, len(trials), folds))
         return out
 

@@ -36,6 +36,7 @@ from taskmon.atomic import atomic_folder, output_lock
 from taskmon.detectors import discovery
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
 from taskmon.detectors.discovery import build_detectors
+from taskmon.detectors.fitted import fit_detector
 from taskmon.detectors.frames import needs_frames, replay_trial
 from taskmon.detectors.score import Score
 from taskmon.errors import ModelFileError, PluginError, Problem, TaskModelError, TaskmonError, TrialError
@@ -304,7 +305,7 @@ def _fit_one(detector: Detector, data: FitData, target_fpr: float, progress: boo
     bar = _ProgressBar(f"fit {detector.instance_name}", progress)
     try:
         start = time.perf_counter()
-        detector.fit(trials, progress=bar)
+        cached = fit_detector(detector, trials, progress=bar)
         fit_s = time.perf_counter() - start
         bar.bar.set_description(f"calibrate {detector.instance_name}")
         start = time.perf_counter()
@@ -322,6 +323,7 @@ def _fit_one(detector: Detector, data: FitData, target_fpr: float, progress: boo
               len(data.calibration))
     return {"type": detector.name, "version": detector.version, "trials": len(trials),
             "calibration_trials": len(data.calibration), "fit_s": round(fit_s, 3),
+            **({"fit_from_cache": True} if cached else {}),
             "calibrate_s": round(calibrate_s, 3), "calibration": calibration,
             **({"summary": summary} if (summary := detector.fit_summary()) else {})}
 
