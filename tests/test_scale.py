@@ -51,6 +51,35 @@ def test_engine_gives_every_result_and_turns_a_failure_into_a_trial_problem(work
     assert problem is not None and problem.reason == "trial 3: damaged" and problem.trial == "3"
 
 
+def _started(shared: int, item: tuple[str, int]) -> tuple[str, float]:
+    import time
+
+    started = time.monotonic()  # a worker takes its next item only when it has finished the last one
+    time.sleep(0.2 * item[1])
+    return item[0], started
+
+
+def test_a_pool_takes_the_costliest_trials_first_and_keeps_each_result_at_its_index(tmp_path):
+    from taskmon.pipeline.engine import _order, trial_size
+
+    sizes = {"short": 1_000, "long": 50_000, "middle": 9_000, "missing": None}
+    items = []
+    for name, size in sizes.items():
+        if size is not None:
+            (tmp_path / name).mkdir()
+            (tmp_path / name / "video.mp4").write_bytes(b"x" * size)
+        items.append((len(items), tmp_path / name))
+    assert [trial_size(item) for item in items] == [1_000, 50_000, 9_000, 0]
+    assert _order(items, trial_size) == [1, 2, 0, 3]  # longest first, an unreadable trial last
+    assert _order(items, None) == [0, 1, 2, 3]
+    # two workers take the two costliest items; the cheapest starts only when one of them is done
+    work = [("a", 1), ("b", 3), ("c", 2)]
+    outcomes = list(run_trials(_started, 0, work, engine=Engine("local", 2), cost_of=lambda item: item[1]))
+    assert {o.index: o.result[0] for o in outcomes} == {0: "a", 1: "b", 2: "c"}
+    started = {o.result[0]: o.result[1] for o in outcomes}
+    assert started["a"] > max(started["b"], started["c"])
+
+
 def test_engine_fail_fast_raises_the_trials_own_error():
     with pytest.raises(TrialError, match="trial 3: damaged"):
         list(run_trials(_square_or_fail, 0, list(range(6)), engine=Engine("local", 2), fail_fast=True))

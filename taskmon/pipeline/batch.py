@@ -196,7 +196,7 @@ def _monitor_in_worker(job: _MonitorJob, item: tuple[Path, Path]) -> tuple[Repor
 
 def _monitor_all(task: TaskModel, models: Models, paths: Sequence[str | Path], out: Path, html: bool, video: bool,
                  fail_fast: bool, monitor_options: dict[str, Any], engine: Any = None) -> BatchResult:
-    from taskmon.pipeline.engine import run_trials
+    from taskmon.pipeline.engine import run_trials, trial_size
 
     result = BatchResult()
     used: set[str] = set()
@@ -226,7 +226,7 @@ def _monitor_all(task: TaskModel, models: Models, paths: Sequence[str | Path], o
         finished: dict[int, Monitored] = {}
         failed: dict[int, TrialProblem] = {}
         for outcome in run_trials(_monitor_in_worker, job, queued, engine=engine, fail_fast=fail_fast,
-                                  name_of=lambda item: str(item[0])):
+                                  name_of=lambda item: str(item[0]), cost_of=trial_size):
             if outcome.problem is not None:
                 failed[outcome.index] = outcome.problem
                 continue

@@ -112,14 +112,19 @@ def engine_from(kind: str | None = None, workers: int | None = None, address: st
 
 def run_trials(work: Callable[[Any, Any], Any], shared: Any, items: Sequence[Any], *,
                engine: Engine = SERIAL, progress: bool = False, desc: str = "trials",
-               fail_fast: bool = False, name_of: Callable[[Any], str] = str) -> Iterator[Outcome]:
+               fail_fast: bool = False, name_of: Callable[[Any], str] = str,
+               cost_of: Callable[[Any], float] | None = None) -> Iterator[Outcome]:
     """``work(shared, item)`` for every item on ``engine``; one :class:`Outcome` per item as it finishes.
 
     ``work`` must be a module-level function (it is sent to the workers by
     name); an error in it becomes the outcome's ``problem`` (a
     :class:`StageError` gives the stage, anything else counts as ``monitor``),
     or is raised with ``fail_fast``. ``name_of(item)`` names the trial in a
-    problem.
+    problem. With ``cost_of`` (e.g. :func:`trial_size`) a pool or a cluster
+    takes the costliest items first, so that the batch does not end with one
+    long trial on one worker while the others wait; a serial run keeps the
+    input order. Either way each outcome's ``index`` is the item's place in
+    ``items``.
     """
     from tqdm import tqdm
 
@@ -127,11 +132,12 @@ def run_trials(work: Callable[[Any, Any], Any], shared: Any, items: Sequence[Any
     bar = tqdm(total=len(items), desc=desc, unit="trial", disable=not progress or not items, file=sys.stderr)
     try:
         if engine.kind == "ray":
-            outcomes = _run_ray(work, shared, items, engine, fail_fast, name_of)
+            outcomes = _run_ray(work, shared, items, engine, fail_fast, name_of, _order(items, cost_of))
         elif engine.local_workers <= 1 or len(items) <= 1:
             outcomes = _run_serial(work, shared, items, fail_fast, name_of)
         else:
-            outcomes = _run_pool(work, shared, items, min(engine.local_workers, len(items)), fail_fast, name_of)
+            outcomes = _run_pool(work, shared, items, min(engine.local_workers, len(items)), fail_fast, name_of,
+                                 _order(items, cost_of))
         for outcome in outcomes:
             if outcome.problem is not None:
                 log.warning(outcome.problem.line())
@@ -139,6 +145,37 @@ def run_trials(work: Callable[[Any, Any], Any], shared: Any, items: Sequence[Any
             yield outcome
     finally:
         bar.close()
+
+
+def _order(items: list[Any], cost_of: Callable[[Any], float] | None) -> list[int]:
+    """The indices of ``items`` in the order a pool submits them: costliest first (stable), else as given."""
+    if cost_of is None:
+        return list(range(len(items)))
+    costs = [float(cost_of(item)) for item in items]
+    return sorted(range(len(items)), key=lambda i: -costs[i])
+
+
+def trial_size(item: Any) -> int:
+    """Bytes of a trial item's files (a trial folder, or the first path in a tuple item): its cost estimate.
+
+    The frames dominate what a trial costs to replay, and their video file
+    dominates its folder. A path that cannot be read counts 0 (it fails in
+    its worker, with its own problem line).
+    """
+    path = next((p for p in (item if isinstance(item, tuple) else (item,)) if isinstance(p, (str, Path))), None)
+    if path is None:
+        return 0
+    total = 0
+    try:
+        for entry in Path(path).rglob("*"):
+            try:
+                if entry.is_file():
+                    total += entry.stat().st_size
+            except OSError:
+                continue
+    except OSError:
+        return 0
+    return total
 
 
 def _call(work: Callable[[Any, Any], Any], shared: Any, item: Any, fail_fast: bool,
@@ -201,7 +238,7 @@ def _worker_call(work: Callable[[Any, Any], Any], item: Any, fail_fast: bool,
 
 
 def _run_pool(work: Callable[[Any, Any], Any], shared: Any, items: list[Any], workers: int, fail_fast: bool,
-              name_of: Callable[[Any], str]) -> Iterator[Outcome]:
+              name_of: Callable[[Any], str], order: list[int]) -> Iterator[Outcome]:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -209,7 +246,7 @@ def _run_pool(work: Callable[[Any, Any], Any], shared: Any, items: list[Any], wo
     ctx = mp.get_context("fork") if hasattr(os, "fork") else mp.get_context()
     pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_start, initargs=(shared,))
     pending: dict[Any, int] = {}
-    queue = iter(enumerate(items))
+    queue = iter((i, items[i]) for i in order)
     try:
         # a bounded window of submitted trials: memory does not grow with the number of trials
         for _ in range(workers * 2):
@@ -248,7 +285,7 @@ def _ray() -> Any:
 
 
 def _run_ray(work: Callable[[Any, Any], Any], shared: Any, items: list[Any], engine: Engine, fail_fast: bool,
-             name_of: Callable[[Any], str]) -> Iterator[Outcome]:
+             name_of: Callable[[Any], str], order: list[int]) -> Iterator[Outcome]:
     ray = _ray()
     started = False
     if not ray.is_initialized():
@@ -268,7 +305,7 @@ def _run_ray(work: Callable[[Any, Any], Any], shared: Any, items: list[Any], eng
         shared_ref = ray.put(shared)
         window = max(2, int(ray.cluster_resources().get("CPU", 1)) * 2)
         pending: dict[Any, int] = {}
-        queue = iter(enumerate(items))
+        queue = iter((i, items[i]) for i in order)
 
         def submit() -> None:
             nxt = next(queue, None)

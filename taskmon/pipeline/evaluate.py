@@ -50,7 +50,7 @@ from taskmon.metrics.anomaly import (
 from taskmon.monitor.learned import expected_calibration_error
 from taskmon.monitor.offline import monitor_trial
 from taskmon.pipeline.batch import trial_paths
-from taskmon.pipeline.engine import SERIAL, Engine, run_trials, stage, trial_name
+from taskmon.pipeline.engine import SERIAL, Engine, run_trials, stage, trial_name, trial_size
 from taskmon.pipeline.models import Models, load_models
 from taskmon.pipeline.problems import TrialProblem
 from taskmon.task.model import TaskModel
@@ -146,7 +146,7 @@ def collect(task: TaskModel, models: Models, paths: Sequence[Path], progress: bo
     job = _EvalJob(task, models, scores_dir, cache)
     problems: dict[int, TrialProblem] = {}
     for outcome in run_trials(_score_trial, job, todo, engine=engine, progress=progress, desc="eval",
-                              fail_fast=fail_fast, name_of=trial_name):
+                              fail_fast=fail_fast, name_of=trial_name, cost_of=trial_size):
         if outcome.problem is not None:
             problems[outcome.index] = outcome.problem
         elif scores_dir is None:

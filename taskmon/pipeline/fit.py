@@ -42,7 +42,7 @@ from taskmon.detectors.score import Score
 from taskmon.errors import ModelFileError, PluginError, Problem, TaskModelError, TaskmonError, TrialError
 from taskmon.features.disk import DiskCache, open_cache
 from taskmon.features.store import FeatureStore, shared_features
-from taskmon.pipeline.engine import SERIAL, Engine, run_trials
+from taskmon.pipeline.engine import SERIAL, Engine, run_trials, trial_size
 from taskmon.pipeline.identify import learn_identification, write_identification
 from taskmon.pipeline.models import MODELS_FILE, prepare_models_dir, write_models
 from taskmon.pipeline.problems import TrialProblem, load_each
@@ -267,7 +267,7 @@ def extract_features(task: TaskModel, detectors: Sequence[Detector], data: FitDa
     job = _FeatureJob(task, names, durations, cache)
     done = 0
     for outcome in run_trials(_features_of, job, list(seen.values()), engine=engine, progress=progress,
-                              desc="features"):
+                              desc="features", cost_of=trial_size):
         done += outcome.problem is None and outcome.result is None
         if outcome.result is not None:
             log.debug("%s: features not extracted ahead: %s", outcome.item, outcome.result)
