@@ -22,6 +22,7 @@ robot:
     intrinsics: {fx: 240.0, fy: 240.0, cx: 159.5, cy: 119.5}
     fps: 30
 modalities: [video, joints, wrench, gripper, human_actions]
+objects: [object, hand, person, end_effector]
 actions:
   - id: 0
     name: idle
@@ -79,6 +80,14 @@ actions:
         when: eventually
         within_s: 2.5
         description: The gripper opens, handing the object over, within 2.5 s.
+      - name: hand_reaches_object
+        object: hand
+        predicate: near
+        to: object
+        within_px: 2
+        when: eventually
+        within_s: 2.5
+        description: The person's hand reaches the object (the boxes touch, 2 px for box jitter) within 2.5 s.
   - id: 3
     name: retract
     description: The arm returns to its tucked pose; the person steps back with the object.
@@ -113,7 +122,7 @@ failure_modes:
     actions: [interact, retract]
     description: The person never came to take the object; the robot waited, timed out and kept it.
     recovery: Call the person or move towards them, then offer the object again.
-    signatures: [handover_released, object_given, gripper_empty_open, duration_too_long, motion_expectation, missing_motion:handover, missing_motion:image]
+    signatures: [hand_reaches_object, handover_released, object_given, gripper_empty_open, duration_too_long, motion_expectation, missing_motion:handover, missing_motion:image]
     persists: true
   - name: no_grasp
     class_id: 2

@@ -158,3 +158,60 @@ def test_the_report_says_its_confidence_is_calibrated():
     assert report.confidence_calibrated and report.confidence == pytest.approx(0.5)
     assert report.verdict == plain.verdict == "drop"
     assert math.isfinite(plain.confidence)
+
+
+# -- a mode whose defining check held ----------------------------------------------------------------------
+def _handover_modes():
+    from taskmon.task.model import FailureMode
+
+    shared = ["handover_released", "duration_too_long"]
+    return [FailureMode(name="no_approach", class_id=1, actions=["interact"], description="the person never came",
+                        signatures=["hand_reaches_object", *shared, "missing_motion:handover"]),
+            FailureMode(name="no_grasp", class_id=2, actions=["interact"], description="came, did not take it",
+                        signatures=[*shared, "video_classifier"])]
+
+
+def _alarm(*checks: str) -> list[Fired]:
+    evidence = tuple(CheckEvidence(c, 5.0, 10, 2.0) for c in checks)
+    return [Fired("expectations", 5.0, 2.0, None, tuple(c for c in checks if ":" not in c), (), evidence)]
+
+
+EXPECTATIONS = frozenset({"hand_reaches_object", "handover_released", "duration_too_long"})
+
+
+def test_a_mode_whose_defining_check_held_is_not_named_on_evidence_it_shares():
+    from taskmon.monitor.identification import Held, rank_failure_modes, top_mode, why_not
+
+    modes = _handover_modes()
+    # the person came (the hand reached the object): the shared timeout and the missing motion point to
+    # no_approach on evidence count, but the check only no_approach lists held, so no_grasp is named
+    fired = _alarm("handover_released", "duration_too_long", "missing_motion:handover")
+    held = {"hand_reaches_object": Held(action="interact", end=7.4)}
+    ranked = rank_failure_modes(modes, fired, held, EXPECTATIONS)
+    assert ranked[1].mode.name == "no_approach" and ranked[1].score >= ranked[0].score  # as strong, ranked below
+    assert top_mode(ranked)[0].name == "no_grasp"
+    assert why_not(ranked) == ["not no_approach: 'hand_reaches_object' held in 'interact' (ended at 7.40 s)"]
+    # without that check (still running, or never checked) the evidence count decides as before
+    assert top_mode(rank_failure_modes(modes, fired, {}, EXPECTATIONS))[0].name == "no_approach"
+    unfinished = {"hand_reaches_object": Held(action="interact", end=7.4, finished=False)}
+    assert top_mode(rank_failure_modes(modes, fired, unfinished, EXPECTATIONS))[0].name == "no_approach"
+    # the person never came: the check was violated, so it is evidence for no_approach
+    fired = _alarm("hand_reaches_object", "handover_released", "duration_too_long")
+    assert top_mode(rank_failure_modes(modes, fired, {}, EXPECTATIONS))[0].name == "no_approach"
+
+
+def test_a_mode_with_another_defining_check_violated_is_not_demoted_by_one_that_held():
+    from taskmon.monitor.identification import Held, rank_failure_modes, top_mode
+    from taskmon.task.model import FailureMode
+
+    modes = [FailureMode(name="book_falls", class_id=1, actions=["retract"], description="fell off the shelf",
+                         signatures=["book_in_view", "book_stays_put", "motion_expectation"]),
+             FailureMode(name="camera_occluded", class_id=2, actions=["retract"], description="camera covered",
+                         signatures=["motion_expectation", "unexpected_motion:image"])]
+    # the book held still while the gripper let go and fell only after: 'book_stays_put' held, 'book_in_view'
+    # was violated; the fall is still named
+    fired = [Fired("expectations", 4.0, 2.0, None, ("book_in_view",), (), (CheckEvidence("book_in_view", 4.0, 9, 2.0),)),
+             Fired("motion_expectation", 3.8, 1.5, None, (), ())]
+    held = {"book_stays_put": Held(action="release", end=3.6)}
+    ranked = rank_failure_modes(modes, fired, held, frozenset({"book_in_view", "book_stays_put"}))
+    assert top_mode(ranked)[0].name == "book_falls"

@@ -23,7 +23,13 @@ is a candidate, scored on:
   current action that has held so far (a dropped book shows in the holding
   force at once). A mode contradicted by a finished check that held, with no
   violated expectation of its own (only motion or detector evidence), scores
-  0: the alarm is left unexplained rather than pinned on it;
+  0: the alarm is left unexplained rather than pinned on it. A mode whose
+  *defining* check held -- a finished expectation it lists and no other
+  candidate does ("the person's hand reaches the object" for "the person
+  never came") -- while none of its other defining checks was violated ranks
+  below every candidate with evidence that is not so contradicted, whatever
+  evidence it shares with them: the check that tells it apart from its
+  neighbours said no (it is still named when no other mode has evidence);
 - **timing**: ties go to the mode whose evidence came first, then to YAML order.
 
 Pure functions on constructed values, so they can be tested without a monitor.
@@ -92,7 +98,7 @@ def rank_failure_modes(allowed: Sequence[FailureMode], fired: Sequence[object],
     for mode in allowed:
         for signature in set(mode.signatures):
             listing[signature] = listing.get(signature, 0) + 1
-    ranked: list[tuple[tuple[float, float, int], Candidate]] = []
+    ranked: list[tuple[tuple[float, float, float, int], Candidate]] = []
     for order, mode in enumerate(allowed):
         signatures = set(mode.signatures)
         score, first, matched = 0.0, float("inf"), []
@@ -126,6 +132,9 @@ def rank_failure_modes(allowed: Sequence[FailureMode], fired: Sequence[object],
         contradicted = any(held[k].finished for k in kept) and not any(m in expectations for m in matched)
         if contradicted:
             score = 0.0
+        own = [k for k in mode.signatures if listing.get(k) == 1 and k in expectations]  # only this mode lists
+        defining = (any(held[k].finished for k in kept if k in own)
+                    and not any(m in own for m in matched))
         if kept:
             h = held[kept[0]]
             reason = (f"'{kept[0]}' held in '{h.action}' (ended at {h.end:.2f} s)" if h.finished
@@ -135,7 +144,8 @@ def rank_failure_modes(allowed: Sequence[FailureMode], fired: Sequence[object],
         else:
             reason = "none of its signatures fired"
         candidate = Candidate(mode, round(score, 4), first, tuple(matched), kept, how, reason)
-        ranked.append(((-score, first, order), candidate))
+        tier = 2.0 if score <= 0 else 1.0 if defining else 0.0  # evidence and not contradicted, then the rest
+        ranked.append(((tier, -score, first, order), candidate))
     ranked.sort(key=lambda pair: pair[0])
     out = [c for _, c in ranked]
     if len(out) == 1 and out[0].score == 0 and not any(held[k].finished for k in out[0].held):
