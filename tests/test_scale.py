@@ -377,3 +377,24 @@ def test_a_damaged_fitted_state_in_the_cache_is_trained_again(sim, tmp_path):
         assert fit_detector(again, trials) is False  # refused, trained, and stored right
         assert all(np.array_equal(v, again.state_tensors()[k]) for k, v in trained.state_tensors().items())
         assert fit_detector(_flow_predictor(task), trials) is True
+
+
+def test_a_second_fit_with_the_disk_cache_trains_nothing_and_gives_the_same_models(sim, tmp_path):
+    pytest.importorskip("cv2")
+    base = ["fit", "--task", "bookshelf_place", "--trials", str(sim / "data"), "--detectors",
+            "expectations,motion_expectation", "--quiet", "--workers", "1"]
+    assert main([*base, "--out", str(tmp_path / "uncached"), "--no-cache"]) == 0
+    cache = tmp_path / "cache"
+    assert main([*base, "--out", str(tmp_path / "first"), "--cache-dir", str(cache)]) == 0
+    assert main([*base, "--out", str(tmp_path / "second"), "--cache-dir", str(cache)]) == 0
+
+    def fitted(models: Path) -> dict:
+        return json.loads((models / "models.json").read_text())["fit"]["detectors"]
+
+    assert "fit_from_cache" not in fitted(tmp_path / "first")["motion_expectation"]
+    assert fitted(tmp_path / "second")["motion_expectation"]["fit_from_cache"] is True
+    assert "fit_from_cache" not in fitted(tmp_path / "second")["expectations"]  # rules: nothing to keep
+    assert _thresholds(tmp_path / "uncached") == _thresholds(tmp_path / "first") == _thresholds(tmp_path / "second")
+    state = [json.loads((m / "detectors" / "motion_expectation" / "detector.json").read_text())["state"]
+             for m in (tmp_path / "first", tmp_path / "second")]
+    assert state[0] == state[1]

@@ -427,6 +427,21 @@ class MotionExpectationDetector(Detector):
         return Score(value=value, evidence=evidence, details=details)
 
     # -- persistence -----------------------------------------------------------------------
+    def fit_is_reproducible(self) -> bool:
+        """Frame statistics and their means and spreads: the same trials give the same statistics."""
+        return True
+
+    def fitted_state(self) -> dict[str, Any]:
+        """The saved state and the training trials' frame statistics (out-of-fold calibration reads them)."""
+        return {**super().fitted_state(), "records": [records for _, records in self._training]}
+
+    def restore_fitted_state(self, state: Mapping[str, Any], trials: Sequence[Trial]) -> None:
+        records = state["records"]
+        if len(records) != len(trials):
+            raise ValueError(f"frame statistics of {len(records)} trials, fitting on {len(trials)}")
+        super().restore_fitted_state(state, trials)
+        self._training = list(zip(trials, records))
+
     def extra_state(self) -> dict[str, Any]:
         return {"durations": {str(k): v for k, v in self.durations.items()},
                 "stats": [{"action": a, "region": r, "mean": s.mean.tolist(), "std": s.std.tolist(),

@@ -183,6 +183,19 @@ class Detector(LearnedState, ABC):
         is expensive and deterministic returns True (:mod:`taskmon.detectors.fitted`)."""
         return False
 
+    def fitted_state(self) -> dict[str, Any]:
+        """What the disk cache keeps of a reproducible fit (:mod:`taskmon.detectors.fitted`): the saved state.
+
+        Override (with :meth:`restore_fitted_state`) to add what calibration
+        right after ``fit`` reads besides it, such as the training trials'
+        frame statistics for out-of-fold scoring."""
+        return {"tensors": self.state_tensors(), "state": self.extra_state()}
+
+    def restore_fitted_state(self, state: Mapping[str, Any], trials: Sequence[Trial]) -> None:
+        """Become fitted on ``trials`` from what :meth:`fitted_state` gave after fitting on them."""
+        self.load_state_tensors(state["tensors"])
+        self.load_extra_state(state["state"])
+
     def reset(self) -> None:
         """A new trial starts: forget per-trial state."""
 

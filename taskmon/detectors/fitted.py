@@ -7,9 +7,9 @@ spends is a detector's own training, which for a network (the flow
 predictor) costs more than the features. A detector whose training is a
 pure function of its inputs says so (:meth:`Detector.fit_is_reproducible
 <taskmon.detectors.contract.Detector.fit_is_reproducible>`: fixed seeds,
-fixed thread counts, no time budget cut it short); its fitted state (the
-tensors and extra state it saves in a models folder) is then written to the
-same disk cache, keyed by
+fixed thread counts, no time budget cut it short); its fitted state is then written to the
+same disk cache (:meth:`Detector.fitted_state`: what it saves in a models folder, and what
+calibration right after ``fit`` reads besides), keyed by
 
 - the detector's type, version, instance name and configuration,
 - its code version: a digest of every source file of the package that
@@ -97,24 +97,25 @@ def fit_detector(detector: Detector, trials: Sequence[Trial], progress: Progress
     key = fit_key(detector, trials) if disk is not None and detector.fit_is_reproducible() else None
     if key is not None and disk is not None:
         entry = disk.get(key)
-        if entry is not None and _restore(detector, entry):
+        if entry is not None and _restore(detector, entry, trials):
             log.debug("%s: fitted state read from the disk cache", detector.instance_name)
             if progress is not None:
                 progress(1, 1)
             return True
     detector.fit(trials, progress=progress)
     if key is not None and disk is not None and detector.fit_is_reproducible():
-        disk.put(key, {"tensors": detector.state_tensors(), "state": detector.extra_state()})
+        disk.put(key, detector.fitted_state())
     return False
 
 
-def _restore(detector: Detector, entry: Any) -> bool:
+def _restore(detector: Detector, entry: Any, trials: Sequence[Trial]) -> bool:
     """Load a cached fitted state into ``detector``; False (``detector`` untouched) if it does not load."""
     try:
         probe = type(detector)(detector.task, detector.config.model_dump(), instance_name=detector.instance_name)
+        probe.expected_durations = dict(detector.expected_durations)
         for target in (probe, detector):  # a state that fails to load fails on the probe, never half-loaded
-            target.load_state_tensors(entry["tensors"])
-            target.load_extra_state(entry["state"])
+            target.restore_fitted_state(entry, trials)
+            target.reset()
     except Exception as exc:  # noqa: BLE001 - an entry that does not load is trained again, never trusted
         log.debug("%s: cached fitted state does not load (%s: %s); training", detector.instance_name,
                   type(exc).__name__, exc)

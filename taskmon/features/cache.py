@@ -113,6 +113,13 @@ class FeatureCache:
             self._instance(dependency)
         return feature
 
+    def on_disk(self, trial_key: str) -> bool:
+        """Every feature of this cache, dependencies included, is in the disk cache for the trial ``trial_key``
+        (:func:`~taskmon.features.store.trial_key`): a pass over it would compute nothing."""
+        if self.store is None or not self._features:
+            return False
+        return all(self.store.on_disk((trial_key, feature_key(f))) for f in self._features.values())
+
     @property
     def names(self) -> list[str]:
         return list(self._features)

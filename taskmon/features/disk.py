@@ -178,6 +178,10 @@ class DiskCache:
         self.hits += 1
         return value[0]
 
+    def has(self, key: str) -> bool:
+        """An entry is stored under ``key`` (not read: it may still fail to read and be computed again)."""
+        return self._path(key).is_file()
+
     @staticmethod
     def _decode(data: bytes) -> tuple[Any] | None:
         head = len(_MAGIC) + _DIGEST

@@ -127,6 +127,10 @@ class FeatureStore:
         self._entries.move_to_end(key)
         return entry.values
 
+    def on_disk(self, key: StoreKey) -> bool:
+        """The disk cache holds an entry for this trial's feature (a complete one: only those are written)."""
+        return self.disk is not None and self.disk.has(_disk_key(key))
+
     def put(self, key: StoreKey, values: dict[int, Any], complete: bool) -> None:
         """Keep a trial's feature values (merged with what is stored); evicts the least recently used.
 
