@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -103,6 +104,7 @@ def workers_ratio(root: Path, args: argparse.Namespace) -> tuple[float, bool, Pa
 def cache_ratio(root: Path, args: argparse.Namespace) -> tuple[float, bool]:
     data = simulate(root / "fit_data", args.fit_trials, args.fit_size, args.seed + 1)
     cache = root / "fit_cache"
+    shutil.rmtree(cache, ignore_errors=True)  # the first fit starts from an empty cache, also on a rerun
     first = taskmon("fit", "--task", TASK, "--trials", str(data), "--out", str(root / "fit_first"), "--detectors",
                     FIT_DETECTORS, "--quiet", "--cache-dir", str(cache), "--force")
     print(f"  fit, empty cache:  {first:7.1f} s", flush=True)
