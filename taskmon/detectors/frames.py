@@ -112,6 +112,12 @@ def needs_frames(detectors: Iterable[object]) -> bool:
     return any("video" in getattr(d, "modalities", ()) or bool(getattr(d, "features", ())) for d in detectors)
 
 
+def replay_key(trial: Trial, with_frames: bool = True) -> str:
+    """The key under which a replay of ``trial`` keeps its feature values in the store (and on disk)."""
+    # frames or not are part of the key: a feature computed without video must not serve a pass with it
+    return f"{trial_key(trial)}|{'frames' if with_frames else 'no-frames'}"
+
+
 def replay_trial(task: TaskModel, trial: Trial, *, features: Iterable[str] = (), cache: FeatureCache | None = None,
                  expected_durations: Mapping[int, float] | None = None, tracker: ActionTracker | None = None,
                  with_frames: bool = True, on_start: Callable[[], object] | None = None) -> Iterator[FrameContext]:
@@ -127,9 +133,7 @@ def replay_trial(task: TaskModel, trial: Trial, *, features: Iterable[str] = (),
     """
     loop = FrameLoop(task, cache if cache is not None else FeatureCache(task, list(features)),
                      tracker if tracker is not None else tracker_for(task, trial, expected_durations))
-    # frames or not are part of the key: a feature computed without video must not serve a pass with it
-    loop.reset(f"{trial_key(trial)}|{'frames' if with_frames else 'no-frames'}" if loop.cache.store is not None
-               else None)
+    loop.reset(replay_key(trial, with_frames) if loop.cache.store is not None else None)
     if on_start is not None:
         on_start()
     for observation in observations_from_trial(trial, with_frames=with_frames):

@@ -37,12 +37,12 @@ from taskmon.detectors import discovery
 from taskmon.detectors.contract import DEFAULT_TARGET_FPR, Detector
 from taskmon.detectors.discovery import build_detectors
 from taskmon.detectors.fitted import fit_detector
-from taskmon.detectors.frames import needs_frames, replay_trial
+from taskmon.detectors.frames import needs_frames, replay_key, replay_trial
 from taskmon.detectors.score import Score
 from taskmon.errors import ModelFileError, PluginError, Problem, TaskModelError, TaskmonError, TrialError
 from taskmon.features.cache import FeatureCache
 from taskmon.features.disk import DiskCache, open_cache
-from taskmon.features.store import FeatureStore, shared_features, trial_key
+from taskmon.features.store import FeatureStore, shared_features
 from taskmon.pipeline.engine import SERIAL, Engine, run_trials, trial_size
 from taskmon.pipeline.identify import learn_identification, write_identification
 from taskmon.pipeline.models import MODELS_FILE, prepare_models_dir, write_models
@@ -283,7 +283,7 @@ def _features_of(job: _FeatureJob, path: Path) -> str | None:
     try:
         trial = load_trial(path)
         with shared_features(FeatureStore(budget_mb=0, disk=job.cache)):
-            if FeatureCache(job.task, job.features).on_disk(trial_key(trial)):
+            if FeatureCache(job.task, job.features).on_disk(replay_key(trial)):
                 return None  # an earlier run stored them all: nothing to compute, nothing to read here
             for context in replay_trial(job.task, trial, features=job.features, expected_durations=job.durations):
                 for name in job.features:
