@@ -234,6 +234,28 @@ def test_a_second_run_reads_the_flow_from_disk_and_a_corrupt_entry_is_recomputed
     assert all((a is None and b is None) or np.array_equal(a, b) for a, b in zip(first, third))
 
 
+def test_a_trial_whose_features_are_stored_is_known_to_be_on_disk(sim, tmp_path):
+    pytest.importorskip("cv2")
+    from taskmon.detectors.frames import replay_key
+    from taskmon.features.cache import FeatureCache
+    from taskmon.features.store import FeatureStore, shared_features
+    from taskmon.task import load_task
+    from taskmon.trial.layouts import find_trials, load_trial
+
+    task = load_task("bookshelf_place")
+    trial, other = (load_trial(p) for p in find_trials(sim / "data", "test")[:2])
+
+    def stored(t) -> bool:
+        with shared_features(FeatureStore(budget_mb=0, disk=DiskCache(tmp_path))):
+            return FeatureCache(task, ["flow"]).on_disk(replay_key(t))
+
+    assert not stored(trial)
+    _flow_pass(task, trial, tmp_path)
+    assert stored(load_trial(trial.path)) and not stored(other)
+    with shared_features(FeatureStore(budget_mb=0, disk=DiskCache(tmp_path))):  # frames or not: other keys
+        assert not FeatureCache(task, ["flow"]).on_disk(replay_key(trial, with_frames=False))
+
+
 def test_the_trial_key_changes_with_the_trials_files(sim, tmp_path):
     import shutil
 
