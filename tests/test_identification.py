@@ -215,3 +215,24 @@ def test_a_mode_with_another_defining_check_violated_is_not_demoted_by_one_that_
     held = {"book_stays_put": Held(action="release", end=3.6)}
     ranked = rank_failure_modes(modes, fired, held, frozenset({"book_in_view", "book_stays_put"}))
     assert top_mode(ranked)[0].name == "book_falls"
+
+
+def test_an_alarm_run_is_named_where_a_violated_expectation_backs_the_mode_not_where_motion_alone_does():
+    from taskmon.monitor.monitor import _trial_failure
+    from taskmon.report.model import ActionReport, ModeCandidate
+
+    def action(name, start, verdict, score):
+        return ActionReport(id=0, name=name, start=start, end=start + 0.5, start_frame=0, end_frame=1,
+                            verdict=verdict, confidence=0.8, candidates=[ModeCandidate(name=verdict, score=score,
+                                                                                      reason="...")])
+
+    place = action("place", 2.0, "nominal", 0.0)
+    # the release sees the tipping book only as image motion (strong), the retract sees the book leave view
+    release, retract = action("release", 3.0, "camera_occluded", 1.5), action("retract", 3.6, "book_falls", 1.1)
+    actions = [place, release, retract]
+    assert _trial_failure(actions, [release, retract]) is release  # by score alone
+    assert _trial_failure(actions, [release, retract], frozenset({("retract", 3.6)})) is retract
+    # a separate, earlier alarm run is still the trial's failure
+    earlier = action("approach", 1.0, "external_push", 0.7)
+    assert _trial_failure([earlier, place, release, retract], [earlier, release, retract],
+                          frozenset({("retract", 3.6)})) is earlier

@@ -138,14 +138,18 @@ def _named_score(action: ActionReport) -> float:
     return next((c.score for c in action.candidates if c.name == action.verdict), 0.0)
 
 
-def _trial_failure(actions: Sequence[ActionReport], failed: Sequence[ActionReport]) -> ActionReport:
+def _trial_failure(actions: Sequence[ActionReport], failed: Sequence[ActionReport],
+                   checked: frozenset[tuple[str, float]] = frozenset()) -> ActionReport:
     """The failed action that names the trial.
 
     The earliest failure a failure mode explains (an unexplained alarm names
     the trial only when nothing else does). An alarm that runs on through
     consecutive failed actions is one failure: it is named where its evidence
     is strongest (a book that tips at the end of the release and falls in the
-    retract is a fall, not the motion anomaly the release saw first).
+    retract is a fall, not the motion anomaly the release saw first): first
+    where a violated expectation of the task model backs the named mode
+    (``checked``: the (name, start) of those actions) rather than motion or
+    detector scores alone, then by the named mode's score.
     """
     runs: list[list[ActionReport]] = []
     run: list[ActionReport] = []
@@ -161,7 +165,8 @@ def _trial_failure(actions: Sequence[ActionReport], failed: Sequence[ActionRepor
     for run in runs:
         explained = [a for a in run if a.verdict != UNKNOWN_FAILURE]
         if explained:
-            return max(explained, key=_named_score)  # ties: the earliest (max keeps the first)
+            # ties: the earliest (max keeps the first)
+            return max(explained, key=lambda a: ((a.name, a.start) in checked, _named_score(a)))
     return min(failed, key=lambda a: a.onset if a.onset is not None else a.end)
 
 
@@ -263,6 +268,9 @@ class Monitor:
         self._object_boxes_seen = False
         self._last_action: ActionState | None = None
         self._held: dict[str, Held] = {}  # expectations checked and held in finished actions
+        #: (name, start) of failed actions whose named mode a violated expectation backs (not motion alone)
+        self._checked: set[tuple[str, float]] = set()
+        self._expectation_names = frozenset(e.name for a in self.task.actions for e in a.expectations)
         #: (action, evidence features) of each failed action: what fit trains the learned identifier on
         self.failed_evidence: list[tuple[str, dict[str, float]]] = []
         self._lasting: Lasting | None = None  # a confirmed failure whose effect lasts (FailureMode.persists)
@@ -630,6 +638,10 @@ class Monitor:
             tally.add_end_scores(fuse({n: s.normalised for n, s in end_scores.items()}, self.fusion), end_scores)
         report = tally.report()
         self._note_held(tally, report)
+        if tally.failed:
+            named = next((c for c in tally.verdict().candidates if c.mode.name == report.verdict), None)
+            if named is not None and any(m in self._expectation_names for m in named.matched):
+                self._checked.add((report.name, report.start))
         if tally.failed and tally.consequence is None and len(self.failed_evidence) < self.max_actions:
             self.failed_evidence.append((report.name, dict(tally.verdict().features)))
         if self._lasting_key is not None and self._lasting_key == self._current_key_of(tally):
@@ -678,7 +690,7 @@ class Monitor:
         unmonitored = [a for a in self._actions if a.verdict == UNMONITORED]
         verdict, failed_action, onset = NOMINAL, None, None
         if failed:
-            first = _trial_failure(self._actions, failed)
+            first = _trial_failure(self._actions, failed, frozenset(self._checked))
             verdict, failed_action, onset, confidence = first.verdict, first.name, first.onset, first.confidence
             summary = (f"Failed: {first.verdict} during '{first.name}'"
                        + (f" at {first.onset:.2f} s" if first.onset is not None else "") + ". "
