@@ -26,7 +26,7 @@ from taskmon.atomic import atomic_folder, output_lock
 from taskmon.errors import TaskmonError
 from taskmon.robot.camera import intrinsics_matrix
 from taskmon.robot.model import RobotModel
-from taskmon.simulator import bookshelf, handover, pick_place
+from taskmon.simulator import bookshelf, handover, pick_place, tabletop
 from taskmon.simulator.episode import Episode, render_episode
 from taskmon.task.loading import load_task, task_path
 from taskmon.task.model import TaskModel
@@ -41,7 +41,11 @@ SCENARIOS: dict[str, tuple[Planner, tuple[str, ...]]] = {
     "handover_r2h": (handover.plan_r2h, handover.R2H_FAILURES),
     "handover_h2r": (handover.plan_h2r, handover.H2R_FAILURES),
     "armbench_pick_place": (pick_place.plan, pick_place.FAILURES),
+    "tabletop_bin_place": (tabletop.plan, tabletop.FAILURES),
 }
+#: task name -> the bundled robot its scenario is planned for (``bundled:mobile_manipulator`` when not listed)
+SCENARIO_ROBOTS: dict[str, str] = {"tabletop_bin_place": "bundled:fixed_arm"}
+DEFAULT_ROBOT = "bundled:mobile_manipulator"
 
 _ROBOTS: dict[str, RobotModel] = {}
 
@@ -74,10 +78,12 @@ def simulated_failures(task: TaskModel | str | Path) -> list[str]:
 
 
 def _robot(task: TaskModel) -> RobotModel:
+    """The bundled robot the task's scenario is planned for (its arm is planned in closed form)."""
     spec = task.robot.urdf
-    if spec != "bundled:mobile_manipulator":
-        raise TaskmonError(f"robot.urdf: the simulator renders the bundled robot only "
-                           f"('bundled:mobile_manipulator'), not {spec!r}")
+    wanted = SCENARIO_ROBOTS.get(task.task, DEFAULT_ROBOT)
+    if spec != wanted:
+        raise TaskmonError(f"robot.urdf: the simulator's {task.task} scenario is planned for the bundled robot "
+                           f"{wanted!r}, not {spec!r}")
     if spec not in _ROBOTS:
         path = task_path(task)
         _ROBOTS[spec] = RobotModel.load(spec, path.parent if path else None)

@@ -5,8 +5,11 @@ commanded joint trajectory, the world, the objects' motion as functions of
 time, the load on the wrist and the failure's effects, and the action and
 human timelines. :func:`render_episode` does the rest the same way for all:
 forward kinematics at the camera, joint and wrench rates, the camera pose
-per frame (so the camera moves whenever the torso or head moves), rendering
-with lighting and sensor noise, object boxes, and a :class:`Trial`.
+per frame (so a head camera moves whenever the torso or head moves, and a
+camera on a tripod, a fixed frame of the URDF, stays put), rendering with
+lighting and sensor noise, object boxes, and a :class:`Trial`. The robot's
+frames and joints it needs (camera, force-torque sensor, end effector,
+finger joint) are the episode's :class:`Rig`.
 
 Time: frame ``k`` is at ``k / fps`` seconds plus sub-millisecond jitter;
 joints are sampled at 50 Hz and the wrench at 100 Hz, from 0 to the end.
@@ -47,11 +50,35 @@ from taskmon.trial.trial import (
 
 JOINT_RATE = 50.0
 WRENCH_RATE = 100.0
-CAMERA_FRAME = "head_camera_optical"
-SENSOR_FRAME = "wrist_ft_link"
-EE_FRAME = "end_effector"
-FINGER_JOINT = "gripper_left_finger_joint"
-GRIPPER_THRESHOLDS = (0.006, 0.035)  # closed below, open above (finger joint, m)
+
+
+@dataclass(frozen=True)
+class Rig:
+    """The frames and joints of a simulated robot that the renderer and the sensors use.
+
+    ``camera_frame`` is the optical frame the video is rendered from (on the robot, or a fixed frame
+    of its URDF for a camera on a tripod); ``sensor_frame`` the wrist force-torque sensor's frame;
+    ``finger_joint`` the prismatic finger joint the gripper state is read from, with
+    ``gripper_thresholds`` (closed below, open above, m); the links whose names start with
+    ``gripper_prefix`` make up the ``end_effector`` object box.
+    """
+
+    camera_frame: str
+    sensor_frame: str
+    ee_frame: str
+    finger_joint: str
+    gripper_thresholds: tuple[float, float]
+    gripper_prefix: str = "gripper"
+
+
+#: the bundled mobile manipulator with its head camera (bookshelf, handovers, ARMBench pick and place)
+MOBILE_MANIPULATOR = Rig(camera_frame="head_camera_optical", sensor_frame="wrist_ft_link", ee_frame="end_effector",
+                         finger_joint="gripper_left_finger_joint", gripper_thresholds=(0.006, 0.035))
+CAMERA_FRAME = MOBILE_MANIPULATOR.camera_frame
+SENSOR_FRAME = MOBILE_MANIPULATOR.sensor_frame
+EE_FRAME = MOBILE_MANIPULATOR.ee_frame
+FINGER_JOINT = MOBILE_MANIPULATOR.finger_joint
+GRIPPER_THRESHOLDS = MOBILE_MANIPULATOR.gripper_thresholds  # closed below, open above (finger joint, m)
 
 
 @dataclass
@@ -94,6 +121,7 @@ class Episode:
     overlay: object | None = None  # Callable[[int, float, np.ndarray], bool]: draws on the image, True if drawn
     extras: object | None = None  # Callable[[float], list[Placed]]: solids rebuilt per frame (a walking person)
     events: dict = field(default_factory=dict)  # scenario facts kept in labels.extra
+    rig: Rig = MOBILE_MANIPULATOR  # the robot's camera, sensor and gripper the episode is rendered with
 
 
 class Kinematics:
@@ -132,6 +160,7 @@ def render_episode(episode: Episode, task: TaskModel, robot: RobotModel, K: np.n
     array is the same as with it: the random draws do not depend on it.
     """
     kin = Kinematics(robot, episode.trajectory)
+    rig = episode.rig
     frame_times = frame_clock(episode.duration, fps, rng)
     m = len(frame_times)
     end = float(frame_times[-1])
@@ -144,19 +173,19 @@ def render_episode(episode: Episode, task: TaskModel, robot: RobotModel, K: np.n
 
     # wrench from the load, in the sensor frame
     load: Load = episode.load(wrench_times)  # type: ignore[operator]
-    sensor = kin.poses(wrench_times, SENSOR_FRAME)
+    sensor = kin.poses(wrench_times, rig.sensor_frame)
     # per-trial bias of an untared sensor, bounded so that the task YAMLs' force bounds keep their margins
     bias = np.r_[np.clip(rng.normal(0, 0.4, 3), -0.8, 0.8), np.clip(rng.normal(0, 0.03, 3), -0.06, 0.06)]
     wrench = wrench_readings(sensor, wrench_times, load.mass, load.com, load.force, load.point, rng, bias)
 
     # per-frame kinematics
     qf = kin.q(frame_times)
-    cam_id, ee_id = robot.frame_id(CAMERA_FRAME), robot.frame_id(EE_FRAME)
+    cam_id = robot.frame_id(rig.camera_frame)
     geoms = robot.geometries
     geom_ids = [g.frame_id for g in geoms]
     robot_solids = [Solid(g.vertices, g.faces, np.tile(np.asarray(g.color) * 255, (len(g.faces), 1)),
                           "", NEAR_OBJECTS) for g in geoms]
-    gripper_geoms = [i for i, g in enumerate(geoms) if g.link.startswith("gripper")]
+    gripper_geoms = [i for i, g in enumerate(geoms) if g.link.startswith(rig.gripper_prefix)]
     camera_poses = np.empty((m, 4, 4))
     link_poses = np.empty((m, len(geoms), 4, 4))
     for i, q in enumerate(qf):
@@ -164,7 +193,6 @@ def render_episode(episode: Episode, task: TaskModel, robot: RobotModel, K: np.n
         camera_poses[i] = robot.placement(cam_id)
         for j, fid in enumerate(geom_ids):
             link_poses[i, j] = robot.placement(fid)
-    _ = ee_id
 
     track_poses = [t.poses(frame_times) for t in episode.tracks]  # type: ignore[operator]
     track_visible = [np.ones(m, bool) if t.visible is None else t.visible(frame_times)  # type: ignore[operator]
@@ -261,8 +289,8 @@ def render_episode(episode: Episode, task: TaskModel, robot: RobotModel, K: np.n
         hseg = [(hid[n], t0, t1) for n, t0, t1 in episode.human_actions]
         human = timeline_ids(frame_times, hseg, hseg[0][0] if hseg else 0)
 
-    finger_idx = names.index(FINGER_JOINT)
-    gripper = gripper_state(episode.trajectory(frame_times)[:, finger_idx], *GRIPPER_THRESHOLDS)
+    finger_idx = names.index(rig.finger_joint)
+    gripper = gripper_state(episode.trajectory(frame_times)[:, finger_idx], *rig.gripper_thresholds)
 
     if episode.anomaly_frames is not None:
         anomalies = list(episode.anomaly_frames)
@@ -279,7 +307,7 @@ def render_episode(episode: Episode, task: TaskModel, robot: RobotModel, K: np.n
         streams={JOINT_POSITIONS: Stream(joint_times, pos, names), JOINT_VELOCITIES: Stream(joint_times, vel, names),
                  WRENCH: Stream(wrench_times, wrench, WRENCH_AXES), GRIPPER: Stream(frame_times, gripper)},
         joint_names=tuple(names), actions=actions, human_actions=human, camera_poses=camera_poses,
-        camera_info={"K": K.tolist(), "width": width, "height": height, "camera_frame": CAMERA_FRAME},
+        camera_info={"K": K.tolist(), "width": width, "height": height, "camera_frame": rig.camera_frame},
         object_boxes=boxes, labels=labels, task=task.task, robot=robot.name)
     return trial, frames if render else None
 
