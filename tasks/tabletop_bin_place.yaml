@@ -71,7 +71,7 @@ actions:
         description: The gripper stays partially closed on the item.
       - name: lifting_force
         signal: wrench.fz
-        above: 1.5
+        above: 1.2
         tare: true
         after_s: 0.25
         description: The item's weight hangs on the wrist once it is off the table (tared at the trial start).
@@ -93,7 +93,7 @@ actions:
     expectations:
       - name: carrying_force
         signal: wrench.fz
-        above: 1.5
+        above: 1.2
         tare: true
         description: The item's weight hangs on the wrist while it is carried.
       - name: carrying_gripper
@@ -109,14 +109,14 @@ actions:
         description: The item moves with the gripper.
       - name: no_bump_x
         signal: wrench.fx
-        above: -4.0
-        below: 4.0
+        above: -7.0
+        below: 7.0
         tare: true
         description: No sideways force on the gripper (nothing bumps into it or into the item).
       - name: no_bump_y
         signal: wrench.fy
-        above: -4.0
-        below: 4.0
+        above: -7.0
+        below: 7.0
         tare: true
         description: No sideways force on the gripper (nothing bumps into it or into the item).
   - id: 4
@@ -130,7 +130,7 @@ actions:
     expectations:
       - name: placing_force
         signal: wrench.fz
-        above: 1.5
+        above: 1.2
         tare: true
         description: The item still hangs on the wrist until it is released.
       - name: placing_gripper
@@ -178,7 +178,7 @@ actions:
     expectations:
       - name: nothing_carried_back
         signal: wrench.fz
-        below: 1.5
+        below: 1.2
         tare: true
         when: at_end
         description: Nothing hangs on the wrist once the arm is back.

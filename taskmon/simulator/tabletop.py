@@ -176,11 +176,11 @@ def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np
     t_close = traj.hold(0.05)
     closed = 0.0 if failure == "grasp_missed" else grip / 2
     t_grasp = traj.move(0.3, **_fingers(closed))
-    t_lift = traj.move(float(rng.uniform(0.45, 0.6)), **reach(*lifted, yaw=closing))
+    t_lift = traj.move(float(rng.uniform(0.6, 0.75)), **reach(*lifted, yaw=closing))
     carry_yaw = 0.5 * (closing + place_yaw)
     traj.move(float(rng.uniform(0.5, 0.65)), **reach(*mid, yaw=carry_yaw))
     t_carry = traj.move(float(rng.uniform(0.5, 0.65)), **reach(*above_bin, yaw=place_yaw))
-    t_place = traj.move(float(rng.uniform(0.5, 0.65)), **reach(*place_at, yaw=place_yaw))
+    t_place = traj.move(float(rng.uniform(0.6, 0.75)), **reach(*place_at, yaw=place_yaw))
     t_open = traj.hold(float(rng.uniform(0.05, 0.12)))
     traj.move(0.3, **_fingers(OPEN))
     t_release = traj.hold(float(rng.uniform(0.1, 0.2)))
