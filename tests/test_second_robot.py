@@ -15,9 +15,11 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from taskmon_plugins.expectations import ExpectationDetector
 from taskmon_plugins.motion.kinematics import CameraPoses
 
 from taskmon.cli import main
+from taskmon.monitor.offline import monitor_trial
 from taskmon.robot import RobotModel, body_mask
 from taskmon.simulator import simulate_trial, simulated_failures, tabletop
 from taskmon.simulator.episode import Kinematics
@@ -152,6 +154,18 @@ def test_failures_are_labelled_where_the_scenario_put_them(task) -> None:
             lateral = np.hypot(*(trial.per_frame(WRENCH)[:, :2] - trial.streams[WRENCH].values[0, :2]).T)
             assert lateral[start:end + 1].max() > 10.0 > 5.0 > lateral[:start].max()
             assert _inside(item[-1], bin_[-1]) > 0.95
+
+
+def test_the_yaml_expectations_hold_in_nominal_trials_and_name_each_failure(task) -> None:
+    """The bundled YAML's sensor and object checks (no training), through the monitor, on boxes and sensors only."""
+    detector = ExpectationDetector(task)
+    for seed in (20, 21):
+        assert monitor_trial(task, [detector], simulate_trial(task, seed, None, video=False)).verdict == "nominal"
+    for failure in FAILURES:
+        report = monitor_trial(task, [detector], simulate_trial(task, 22, failure, video=False))
+        assert report.verdict == failure
+        first = next(a for a in report.actions if a.verdict != "nominal")
+        assert first.name in task.failure_mode_by_name(failure).actions
 
 
 def _gap(a: np.ndarray, b: np.ndarray) -> float:

@@ -21,9 +21,10 @@ back to the ready pose). Failures:
 - ``placed_beside``: the robot misjudges where the bin is and puts the item
   down on the table beside it; every sensor reads as in a nominal place,
   only the image shows it (an ``inside`` object expectation);
-- ``collision``: something bumps into the gripper while the item is carried:
-  a short contact force on the wrist sensor and a damped oscillation of the
-  arm on top of its commanded motion.
+- ``collision``: something runs into the gripper while the item is carried
+  (a person, a swinging cable): a sideways contact force on the wrist sensor
+  for a third of a second or so and a damped oscillation of the arm on top
+  of its commanded motion.
 
 Ground truth follows the ARMBench-like pick and place
 (:mod:`taskmon.simulator.pick_place`): a failure whose effect lasts (the
@@ -31,7 +32,7 @@ item is not in the bin) is anomalous from the moment it happens to the end
 of the trial (``Episode.lasting``): ``grasp_missed`` from the moment the
 closing fingers pass the item's width (where a grasp would have stopped),
 ``dropped`` from the slip, ``placed_beside`` from the touchdown beside the
-bin. ``collision`` passes: from the bump until the oscillation has decayed
+bin. ``collision`` passes: from the contact until the oscillation has decayed
 below 5 %.
 
 Frames: the base frame is the arm's mounting plate on the table top (x over
@@ -237,7 +238,7 @@ def plan(robot: RobotModel, rng: np.random.Generator, failure: str | None, K: np
                      frequency=float(rng.uniform(1.5, 2.5)), decay=decay)
         pan = traj(np.array([t_push]))[0, names.index("shoulder_pan_joint")]
         direction = s * np.array([-math.sin(pan), math.cos(pan), 0.0])  # sideways, the way the arm is pushed
-        push = (t_push, float(rng.uniform(0.12, 0.2)), float(rng.uniform(12.0, 20.0)) * direction)
+        push = (t_push, float(rng.uniform(0.3, 0.5)), float(rng.uniform(12.0, 20.0)) * direction)
         anomalies.append((t_push, t_push + math.log(20) / decay))
         events["push_time"] = round(t_push, 4)
 
