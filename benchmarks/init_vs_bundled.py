@@ -6,11 +6,14 @@ bundled YAML on the same dataset through the command line, and print fused frame
 recall and trial FPR of each and the AUC difference (issue 16: within 0.05, draft FPR at most 5 %).
 
     python benchmarks/init_vs_bundled.py                       # bookshelf_place, 60 trials, seed 101
+    python benchmarks/init_vs_bundled.py --task tabletop_bin_place   # the second robot (fixed arm, tripod camera)
+    python benchmarks/init_vs_bundled.py --task bookshelf_place --task tabletop_bin_place --seed 7
     python benchmarks/init_vs_bundled.py --task bookshelf_place --trials 80 --seed 7 --size 320x240
     python benchmarks/init_vs_bundled.py --json out.json --keep /tmp/init_vs_bundled
 
-The trials of one run are shared by both YAMLs, so the difference is the YAML's. About 10 minutes for
-60 trials at 160x120 on two busy cores (motion_expectation dominates).
+The trials of one run are shared by both YAMLs, so the difference is the YAML's. Any task with a simulator
+scenario works (``taskmon simulate --task`` decides). About 10 minutes per task for 60 trials at 160x120 on
+two busy cores (motion_expectation dominates).
 """
 
 from __future__ import annotations

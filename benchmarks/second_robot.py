@@ -10,6 +10,9 @@ FPR at most 5 %) and, per failure mode, the frame AUC-ROC and the trials flagged
     python benchmarks/second_robot.py --seed 502 --seed 503    # several datasets, one line each
     python benchmarks/second_robot.py --trials 80 --size 320x240 --json out.json --keep /tmp/second_robot
 
+With several seeds it also prints recall and FPR pooled over the datasets (a 60-trial dataset at
+failure rate 0.5 has only 7 or 8 nominal test trials, so one false alarm is 13 % on its own).
+
 The YAML was designed on seeds 1000-1059 (nominal signal ranges, ``video=False``) and on datasets
 with seeds 11 and 12; report numbers from other seeds. About 5 minutes per 60-trial dataset at
 160x120 on two busy cores (fitting motion_expectation dominates).
@@ -34,10 +37,10 @@ def taskmon(*args: str) -> str:
     return result.stdout
 
 
-def run(task: str, n: int, seed: int, size: str, work: Path) -> dict[str, object]:
+def run(task: str, n: int, seed: int, size: str, rate: float, work: Path) -> dict[str, object]:
     data, models, metrics = work / f"data_{seed}", work / f"models_{seed}", work / f"eval_{seed}"
     taskmon("simulate", "--task", task, "--trials", str(n), "--seed", str(seed), "--size", size,
-            "--out", str(data), "--force")
+            "--failure-rate", str(rate), "--out", str(data), "--force")
     taskmon("fit", "--task", task, "--trials", str(data), "--out", str(models), "--force", "--quiet")
     taskmon("eval", "--task", task, "--trials", str(data), "--models", str(models), "--out", str(metrics),
             "--quiet")
@@ -47,6 +50,8 @@ def run(task: str, n: int, seed: int, size: str, work: Path) -> dict[str, object
                               "test_trials": result["n_trials"], "failed_trials": result["n_failed_trials"],
                               "frame_auc_roc": fused["frame_auc_roc"], "recall": fused["recall"],
                               "fpr": fused["fpr"], "per_mode": fused.get("per_failure_mode", {}),
+                              "detected_failed": round(fused["recall"] * result["n_failed_trials"]),
+                              "false_alarms": round(fused["fpr"] * (result["n_trials"] - result["n_failed_trials"])),
                               "named_right": fused["identification"]["symbolic"]["accuracy"],
                               "detectors": {k: v.get("frame_auc_roc") for k, v in result.items()
                                             if isinstance(v, dict) and "frame_auc_roc" in v and k != "fused"}}
@@ -59,6 +64,7 @@ def main() -> int:
     parser.add_argument("--trials", type=int, default=60)
     parser.add_argument("--seed", type=int, action="append", default=None, help="dataset seed (repeatable)")
     parser.add_argument("--size", default="160x120")
+    parser.add_argument("--failure-rate", type=float, default=0.5, help="share of failed trials (default 0.5)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     parser.add_argument("--keep", type=Path, default=None, help="work in this folder and keep it")
     args = parser.parse_args()
@@ -68,7 +74,7 @@ def main() -> int:
         work = args.keep or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
         for seed in seeds:
-            results.append(run(args.task, args.trials, seed, args.size, work))
+            results.append(run(args.task, args.trials, seed, args.size, args.failure_rate, work))
     ok = True
     print(f"{'seed':>6}{'test':>6}{'failed':>8}{'AUC-ROC':>9}{'recall':>8}{'FPR':>7}  per failure mode (frame AUC-ROC)")
     for r in results:
@@ -83,6 +89,14 @@ def main() -> int:
               + ", ".join(f"{k} {v:.3f}" for k, v in r["detectors"].items() if v is not None)  # type: ignore[union-attr]
               + f"; failure mode named right in {r['named_right']:.0%} of the detected failed trials"
               + f"  {'ok' if good else 'NOT within target'}")
+    if len(results) > 1:  # trial rates over every dataset: a handful of nominal test trials per dataset is coarse
+        failed = sum(int(r["failed_trials"]) for r in results)  # type: ignore[call-overload]
+        nominal = sum(int(r["test_trials"]) for r in results) - failed  # type: ignore[call-overload]
+        detected = sum(int(r["detected_failed"]) for r in results)  # type: ignore[call-overload]
+        alarms = sum(int(r["false_alarms"]) for r in results)  # type: ignore[call-overload]
+        print(f"pooled over {len(results)} datasets: recall {detected}/{failed} = {detected / max(failed, 1):.3f}, "
+              f"FPR {alarms}/{nominal} = {alarms / max(nominal, 1):.3f}, mean frame AUC-ROC "
+              f"{sum(float(r['frame_auc_roc']) for r in results) / len(results):.3f}")  # type: ignore[arg-type]
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     return 0 if ok else 1

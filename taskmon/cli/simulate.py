@@ -25,7 +25,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "simulate", help="simulate trials of a task with injected failures",
         description="Simulate N executions of a task (bookshelf_place, handover_r2h, handover_h2r, "
-                    "armbench_pick_place) with the bundled robot, writing native trial folders with video, joints, "
+                    "armbench_pick_place with the bundled mobile manipulator; tabletop_bin_place with the bundled "
+                    "fixed arm and its tripod camera), writing native trial folders with video, joints, "
                     "wrench, gripper, camera poses, actions, object boxes and labels (outcome and anomalous frame "
                     "ranges), plus split.json (train/val: nominal only; test: nominal and failures). "
                     "The same seed gives the same output.")
