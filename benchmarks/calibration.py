@@ -52,11 +52,12 @@ RESIDUALS = ("camera_residual", "body_residual", "flow_prediction")
 VIDEO_TASKS = ("bookshelf_place", "handover_r2h", "handover_h2r")
 
 
-def simulate(task: str, out: Path, trials: int, seed: int, size: str, failure_rate: float) -> None:
+def simulate(task: str, out: Path, trials: int, seed: int, size: str, failure_rate: float, workers: int = 1) -> None:
     if (out / "split.json").exists():
         return
     cmd = [sys.executable, "-m", "taskmon", "simulate", "--task", task, "--trials", str(trials), "--seed", str(seed),
-           "--size", size, "--failure-rate", str(failure_rate), "--out", str(out), "--force"]
+           "--size", size, "--failure-rate", str(failure_rate), "--out", str(out), "--force",
+           "--workers", str(workers)]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:
         sys.exit(f"failed: {' '.join(cmd)}\n{done.stderr[-2000:]}")
@@ -86,7 +87,10 @@ def rates(flags: list[bool], failed: list[bool]) -> dict:
 
 def run_task(name: str, args: argparse.Namespace, out: Path) -> dict:
     data_dir = out / name / "data"
-    simulate(name, data_dir, args.trials, args.seed, args.size, args.failure_rate)
+    simulate(name, data_dir, args.trials, args.seed, args.size, args.failure_rate, args.workers)
+    heldout_dir = out / name / "heldout_nominal"
+    if args.heldout_nominal:
+        simulate(name, heldout_dir, args.heldout_nominal, args.heldout_seed, args.size, 0.0, args.workers)
     task = load_task(name)
     extra = [r for r in RESIDUALS if args.residuals and name in VIDEO_TASKS and r in args.residual_names]
     base = [s.instance_name for s in task.detectors]
@@ -115,12 +119,16 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict:
                     result["detectors"][d.instance_name][f"calibration {mode}"] = info
                     trial_scores = trial_scores or list(d.calibration_scores)
             d.calibration_scores = trial_scores or d.calibration_scores
-        test = [load_trial(p) for p in find_trials(data_dir, "test")]
-        scores = []
-        for trial in test:
+        paths = [*find_trials(data_dir, "test"), *(find_trials(heldout_dir) if args.heldout_nominal else [])]
+        scores, failed, labels = [], [], []
+        for path in paths:  # one trial in memory at a time: a held-out set of hundreds fits
+            trial = load_trial(path)
             scores.append({d.instance_name: d.trial_scores(trial) for d in detectors})
-    failed = [t.labels.is_nominal is False for t in test]
-    labels = [t.labels.frame_mask(t.n_frames) if bad else np.zeros(t.n_frames, bool) for t, bad in zip(test, failed)]
+            bad = trial.labels.is_nominal is False
+            failed.append(bad)
+            labels.append(trial.labels.frame_mask(trial.n_frames) if bad else np.zeros(trial.n_frames, bool))
+    result["test_trials"] = len(paths)
+    result["heldout_nominal_trials"] = args.heldout_nominal
     for bad, lab in zip(failed, labels):
         if bad and not lab.any():
             lab[:] = True
@@ -192,6 +200,11 @@ def main() -> int:
     parser.add_argument("--trials", type=int, default=160)
     parser.add_argument("--failure-rate", type=float, default=0.25)
     parser.add_argument("--seed", type=int, default=7301, help="fresh seeds: not the ones in tests/")
+    parser.add_argument("--heldout-nominal", type=int, default=0, metavar="N",
+                        help="also simulate N nominal trials (failure rate 0, --heldout-seed) that only the "
+                             "trial false-alarm rate is measured on: a 5 %% target needs about 60 to be checked")
+    parser.add_argument("--heldout-seed", type=int, default=None, help="seed of the held-out set (default seed + 1)")
+    parser.add_argument("--workers", type=int, default=1, help="simulator processes")
     parser.add_argument("--size", default="160x120")
     parser.add_argument("--target-fpr", type=float, default=0.01, help="frame mode's frame false-positive rate")
     parser.add_argument("--target-trial-fpr", type=float, nargs="+", default=[0.01],
@@ -201,6 +214,8 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true",
                         help="bookshelf_place only, 48 trials at 96x72 (a few minutes on two cores)")
     args = parser.parse_args()
+    if args.heldout_seed is None:
+        args.heldout_seed = args.seed + 1
     if args.quick:
         args.tasks, args.trials, args.size = ["bookshelf_place"], 48, "96x72"
     args.out.mkdir(parents=True, exist_ok=True)
@@ -209,8 +224,11 @@ def main() -> int:
         start = time.perf_counter()
         results[name] = run_task(name, args, args.out)
         results[name]["seconds"] = round(time.perf_counter() - start, 1)
-        (args.out / "calibration.json").write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()},
-                                                              "results": results}, indent=1, default=str))
+        path = args.out / "calibration.json"
+        earlier = json.loads(path.read_text()) if path.exists() else {}
+        runs = {**earlier.get("results", {}), **results}  # tasks measured by earlier calls into the same OUT stay
+        path.write_text(json.dumps({"args": {**earlier.get("args", {}), **{k: str(v) for k, v in vars(args).items()}},
+                                    "results": runs}, indent=1, default=str))
         print("\n".join(table({name: results[name]})), flush=True)
     return 0
 

@@ -106,6 +106,9 @@ def main() -> int:
     full = learned_task(load_task("birl_pick_place"), args.margin, all_detectors=True)
     results["learn + hmm + predicate_chain"] = {
         "fit day2, monitor day1": run(full, bags["day2"], {"day1": bags["day1"],
+                                                           "day1_collision": bags["day1_collision"]}),
+        # measured too, to say what one nominal bag gives the HMM (it has no floor of its own)
+        "fit day1, monitor day2": run(full, bags["day1"], {"day2": bags["day2"],
                                                            "day1_collision": bags["day1_collision"]})}
     for label, task in (("written", written), ("learn", learned)):
         results[label] = {

@@ -25,8 +25,10 @@ from typing import Any, ClassVar
 
 from pydantic import Field
 from taskmon_plugins.expectations.learning import (
+    SignalSpans,
     learn_bounds,
     learned_expectations,
+    ranges_from_spans,
     session_of,
     trial_extremes,
 )
@@ -124,12 +126,15 @@ class ExpectationDetector(Detector):
         self.learned_bounds, self.bound_report = {}, []
         if has_signals and trials:
             extremes = []
+            spans = []
             self.checker.set_bounds({})
             for i, trial in enumerate(trials):
-                extremes.append((session_of(trial), trial_extremes(self.task, self._recorded(trial))))
+                spans.append(SignalSpans(self.task, joint_names=tuple(self.config.joint_names)))
+                extremes.append((session_of(trial), trial_extremes(self.task, self._recorded(trial, spans[-1]))))
                 if progress is not None:
                     progress(i + 1, len(trials))
-            self.learned_bounds, self.bound_report = learn_bounds(self.task, extremes)
+            self.learned_bounds, self.bound_report = learn_bounds(
+                self.task, extremes, ranges_from_spans(s.spans() for s in spans))
             self.checker.set_bounds(self.learned_bounds)
             for row in self.bound_report:
                 if row.get("warning"):
@@ -143,12 +148,15 @@ class ExpectationDetector(Detector):
                                f"{', '.join(unlearned)} (bound: learn); its signal is missing from the trials")
         self.fitted = True
 
-    def _recorded(self, trial: Trial) -> dict[tuple[int, str], list[tuple[float, float, float]]]:
+    def _recorded(self, trial: Trial, spans: SignalSpans | None = None
+                  ) -> dict[tuple[int, str], list[tuple[float, float, float]]]:
         self.checker.record = {}
         try:
             for context in replay_trial(self.task, trial, expected_durations=self.expected_durations,
                                         with_frames=False, on_start=self.reset):
                 self.score_frame(context)
+                if spans is not None:  # the learned signals over the whole trial: their nominal range
+                    spans.frame(context.observation)
             return self.checker.record
         finally:
             self.checker.record = None
