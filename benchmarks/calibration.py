@@ -7,7 +7,16 @@ tasks with video), calibrate them twice in the same run -- the frame mode
 (the (1 - target_fpr) quantile of nominal frame scores) and the trial mode
 (``--target-trial-fpr``, out-of-fold scores of the training trials, then the
 fused calibration of :mod:`taskmon.pipeline.calibration`) -- and score the
-held-out test trials once. Reported, per mode, for every detector alone and
+held-out test trials once. Both modes are timed with the calibration
+trials' features already computed (they are scored once, untimed, first),
+so the ratio compares the calibration work, not who computed the features.
+
+``--heldout-nominal N`` simulates a second, nominal-only set (failure rate 0,
+``--heldout-seed``) scored with the test split: the trial false-alarm rate is
+measured on every nominal trial of both, recall on the test split's failed
+trials. A 5 % target needs about 60 held-out nominal trials to be checked
+(0 alarms in N bound the rate below about 3/N at 95 %), a 1 % target
+hundreds. Reported, per mode, for every detector alone and
 fused (the YAML's detectors, each residual added to them, and all of them):
 trial false-alarm rate on the held-out nominal trials (with its one-sided 95 %
 upper bound), recall on the failed ones, fused frame AUC-ROC, and the
@@ -22,6 +31,7 @@ mode, so the two modes are compared on the same footing).
     python benchmarks/calibration.py --quick                       # bookshelf only, a few minutes on 2 cores
     python benchmarks/calibration.py --out runs/calibration        # every simulated task, 1 % target
     python benchmarks/calibration.py --residuals --tasks bookshelf_place
+    python benchmarks/calibration.py --trials 60 --heldout-nominal 100 --seed 5200 --target-trial-fpr 0.05
 
 Results land in OUT/calibration.json; a table is printed.
 """
@@ -110,6 +120,8 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict:
             d.fit(data.labelled_train if d.learns_from_failures else data.nominal_train)
             result["detectors"].setdefault(d.instance_name, {})["fit_s"] = round(time.perf_counter() - start, 2)
             trial_scores = None
+            for trial in data.calibration:  # untimed: both modes then find the features warm (not only the second)
+                d.trial_scores(trial)
             for mode, target in zip(modes, [None, *args.target_trial_fpr]):
                 start = time.perf_counter()
                 info = calibrate_detector(d, data, args.target_fpr, target, None)
@@ -167,6 +179,7 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict:
                                                                                    nan=-np.inf)), 4)
         result["fused"][label] = entry
     result["calibrate_s"] = {k: round(v, 2) for k, v in seconds.items()}
+    result["calibrate_s"]["features_warm"] = True  # the calibration trials were scored once before timing
     result["calibrate_s"]["trial_over_frame"] = round(seconds[modes[1]] / max(seconds["frame"], 1e-9), 2)
     result["modes"] = modes
     return result
