@@ -22,9 +22,9 @@ the bound on their value).
 With fewer than :data:`MIN_TRIALS` nominal trials there is no spread across
 executions to measure (one trial has none; two give a standard deviation
 from one difference), and a spread floor of 5 % of the extreme is no
-estimate of how the next execution differs: on the real Baxter bags one
-nominal execution's forces were 17-47 % of the force's range away from
-another day's. The spread then falls back to a stated prior,
+estimate of how the next execution differs: on the real Baxter bags, the
+force extremes of another recording day's nominal executions lay 8-25 % of
+the signal's nominal range beyond the single day-1 execution's. The spread then falls back to a stated prior,
 :data:`FEW_TRIALS_RANGE_SHARE` (a quarter) of the signal's *nominal range*:
 the span of every reading of that signal over the whole trial, every
 action (read with the expectation's tare setting, the *tare group*: tared
