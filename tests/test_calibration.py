@@ -165,6 +165,24 @@ def test_fused_calibration_keeps_the_fused_alarm_within_the_target() -> None:
     assert together <= 0.07 and together < separately
 
 
+def test_fused_calibration_warns_when_every_detector_rests_on_its_largest_calibration_maximum() -> None:
+    task = toy_task(detectors=[{"type": "toy_weight", "name": "a"}, {"type": "toy_side_force", "name": "b"}])
+    train, calibration = nominal(0, 20), nominal(100, 20)  # 5 % on 20 trials: resolved, but 0 alarms allowed
+    detectors = [WeightDetector(task, instance_name="a"), SideForceDetector(task, instance_name="b")]
+    for d in detectors:
+        d.fit(train)
+        d.calibrate(calibration, target_trial_fpr=0.05)
+        assert d.calibration.trial.resolved and d.calibration.trial.allowed_alarms == 0
+    summary = calibrate_fusion(task, detectors, calibration, 0.05, 0.0)
+    assert summary["allowed_alarms"] == 0 and summary["level"] == pytest.approx(1.0, abs=0.05)
+    assert "cannot show how their false alarms add up" in summary["warning"]
+    assert "give 39 or more nominal calibration trials" in summary["warning"]
+    many = nominal(100, 150)  # 6 alarms allowed: the fused level is measured, no such warning
+    for d in detectors:
+        d.calibrate(many, target_trial_fpr=0.05)
+    assert "warning" not in calibrate_fusion(task, detectors, many, 0.05, 0.0)
+
+
 # -- through taskmon fit: the YAML and --target-trial-fpr, a learned persistence window ---------------------------
 def test_fit_learns_the_persistence_window_from_nominal_alarm_durations(tmp_path, toy_installed) -> None:
     task = toy_task(fusion={"strategy": "max", "min_duration_s": "learn"})

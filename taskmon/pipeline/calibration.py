@@ -20,6 +20,7 @@ but ``target`` of them quiet, plus one frame.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -151,6 +152,18 @@ def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Seq
         summary["warning"] = (f"fused alarm: detectors with fixed thresholds ({', '.join(fixed_names)}) alone "
                               f"flag {fixed} of {n} nominal calibration trials, more than the target "
                               f"{target_trial_fpr:g} allows ({allowed})")
+    elif allowed == 0 and len(movable) > 1 and all(
+            d.calibration is not None and d.calibration.trial is not None and d.calibration.trial.allowed_alarms == 0
+            for d in movable):
+        # each threshold sits just above its own largest maximum on these trials, so the fused alarm is quiet on
+        # them by construction; on new trials the detectors' false alarms add up (measured: docs/monitor.md)
+        more = math.ceil(2.0 / target_trial_fpr - 1.0 - 1e-9) if target_trial_fpr > 0 else None
+        summary["warning"] = (f"fused alarm: {len(movable)} detectors ({', '.join(d.instance_name for d in movable)}) "
+                              f"each sit just above their largest maximum on the same {n} nominal calibration "
+                              f"trials (0 alarms allowed at {target_trial_fpr:g}), so these trials cannot show how "
+                              f"their false alarms add up on new trials (up to {len(movable)} times the target); "
+                              f"give {more or 'more'} or more nominal calibration trials, or fuse fewer learned "
+                              f"detectors")
     elif not resolved:
         needed = needed_trials(target_trial_fpr) or "more"
         summary["warning"] = (f"fused alarm: a trial false-alarm rate of {target_trial_fpr:g} cannot be resolved "
