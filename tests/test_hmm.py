@@ -212,3 +212,23 @@ def test_bad_config_is_a_clear_error() -> None:
     detector = HMMDetector(make_task(), {"signals": ["smell"]})
     with pytest.raises(TaskmonError, match="smell"):
         detector.fit([make_trial(np.random.default_rng(0), "x")])
+
+
+def test_fitting_on_fewer_nominal_trials_than_it_needs_warns_and_names_the_detector() -> None:
+    from taskmon.pipeline.fit import FitData, fit_detectors
+
+    rng = np.random.default_rng(11)
+    config = {"n_states": 3, "n_iter": 10, "cv_folds": 2}
+
+    def fit_on(n: int) -> list[str]:
+        trials = [make_trial(rng, f"n{i}") for i in range(n)]
+        detector = HMMDetector(make_task(config), config)
+        detector.expected_durations = {1: 2.0, 2: 2.0, 3: 2.0}
+        warnings: list[str] = []
+        fit_detectors(make_task(config), [detector], FitData(trials, trials, trials), 0.01, progress=False,
+                      warnings=warnings)
+        return [w for w in warnings if "recommended" in w]
+
+    assert fit_on(2) == ["hmm learns from 2 nominal trials; 3 or more are recommended, fewer make it flag "
+                         "ordinary variation"]
+    assert fit_on(3) == []

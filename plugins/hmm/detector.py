@@ -133,6 +133,9 @@ class HMMDetector(Detector):
     #: optical flow enters the model when the task has video and the flow feature is installed
     optional_modalities: ClassVar[tuple[str, ...]] = ("video",)
     per_action_thresholds: ClassVar[bool] = True
+    #: one or two nominal executions leave the states' spreads unmeasured, so every new execution looks
+    #: anomalous (fitted on one BIRL bag it flags all 8 of another recording day's): fit warns below this
+    recommended_nominal_trials: ClassVar[int] = 3
 
     config_model: ClassVar[type[DetectorConfig]] = HMMConfig
     config: HMMConfig
