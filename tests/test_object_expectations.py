@@ -258,3 +258,44 @@ def test_bad_object_expectations_are_positioned_errors(tmp_path, entry: str, mes
     with pytest.raises(TaskmonError, match=message) as info:
         load_task(path)
     assert f"{path}:10:" in str(info.value)
+
+
+def test_an_object_check_with_no_box_to_read_neither_held_nor_failed() -> None:
+    """A person who came but did not take the object: 'hand_reaches_object' held, so the mode it defines
+    (no_approach) is not named. With the hand out of view for the whole action the check had no opinion:
+    it is reported unchecked, and the ranking does not count it against no_approach."""
+    from taskmon.monitor.offline import monitor_trial
+
+    task = load_task("handover_r2h")
+
+    def monitored(hide_hand: bool):
+        detector = ExpectationDetector(task)
+        detector.fitted = True
+        trial = simulate_trial(task, 3, "no_grasp", video=False)
+        if hide_hand:
+            trial.object_boxes["hand"][:] = np.nan
+        report = monitor_trial(task, [detector], trial)
+        interact = next(a for a in report.actions if a.name == "interact")
+        return report.verdict, {c.name: c.reason for c in interact.candidates}
+
+    verdict, reasons = monitored(False)
+    assert verdict == "no_grasp" and "'hand_reaches_object' held" in reasons["no_approach"]
+    verdict, reasons = monitored(True)
+    assert "held" not in reasons["no_approach"]  # no opinion is not a check that held
+    assert verdict == "no_approach"  # the shared evidence ties; the YAML lists no_approach first
+
+
+def test_the_end_of_action_score_lists_the_object_checks_that_had_no_box(pick: TaskModel) -> None:
+    detector = ExpectationDetector(pick)
+    trial = simulate_trial(pick, 1, None, video=False)
+    trial.object_boxes["destination_container"][:] = np.nan
+    unchecked: set[str] = set()
+    previous = None
+    for context in replay_trial(pick, trial, with_frames=False, on_start=detector.reset):
+        detector.score(context)
+        if previous is not None and previous.id != context.action.id:
+            unchecked |= set(detector.action_ended(previous, context).details.unchecked)
+        previous = context.action
+    unchecked |= set(detector.trial_ended(context).details.unchecked)
+    assert {"item_in_destination", "item_stays_in_destination"} <= unchecked
+    assert not unchecked & {"item_in_gripper", "item_held_waiting"}  # their boxes were there

@@ -208,10 +208,15 @@ class ExpectationDetector(Detector):
 
     def action_ended(self, action: ActionState, context: FrameContext | None) -> Score:
         end = None if context is None else context.time
+        self.objects.unchecked = []
         found = self.checker.action_ended(end) + self.objects.action_ended(end)
         score = violations_score(found)
         score.details.extras["action"] = action.name
+        score.details.unchecked = list(self.objects.unchecked)  # no opinion: the monitor counts them as not held
         return score
 
     def trial_ended(self, context: FrameContext | None) -> Score:
-        return violations_score(self.checker.trial_ended() + self.objects.trial_ended())
+        self.objects.unchecked = []
+        score = violations_score(self.checker.trial_ended() + self.objects.trial_ended())
+        score.details.unchecked = list(self.objects.unchecked)  # of the action that ran when the trial ended
+        return score

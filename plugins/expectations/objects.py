@@ -197,6 +197,8 @@ class ObjectChecker(RunEnds):
         self._last_time: float | None = None
         self._frame_period = 0.0
         self.readings: list[dict[str, Any]] = []  # this frame's predicate values against their thresholds
+        #: the object expectations of the run _finish last ended that never had boxes to read (no opinion)
+        self.unchecked: list[str] = []
 
     # -- per frame ----------------------------------------------------------------------------
     def frame(self, observation: Observation, action: ActionState,
@@ -271,6 +273,8 @@ class ObjectChecker(RunEnds):
     # -- action end: RunEnds.action_ended / trial_ended call _finish -----------------------
     def _finish(self, run: _Run, end: float) -> list[Violation]:
         run.finished = True
+        # checks without a single box to read in the run had no opinion: they neither held nor failed
+        self.unchecked = [e.name for e in self.rules.get(run.action.id, []) if e.name not in run.last_value]
         found: list[Violation] = []
         for e in self.rules.get(run.action.id, []):
             if e.when == "eventually" and not run.satisfied.get(e.name) and e.name not in run.missed \

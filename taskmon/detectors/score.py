@@ -51,6 +51,10 @@ class ScoreDetails:
     - ``human_actions``: what the person did, as segments (dicts with the
       fields of :class:`taskmon.report.model.Segment`), from a detector that
       predicts it (the segmentation net, at trial end).
+    - ``unchecked``: on an end-of-action score, the checks of the action that
+      had nothing to read for the whole action (an object expectation whose
+      boxes were all missing): no opinion, so the failure identification
+      does not count them as checks that held.
     - ``extras``: the detector's own numbers (progress, log-likelihood, ...),
       for its tests, benchmarks and curious readers; the core never reads them.
 
@@ -67,6 +71,7 @@ class ScoreDetails:
     items: list[dict[str, Any]] = field(default_factory=list)
     artifacts: list[dict[str, Any]] = field(default_factory=list)
     human_actions: list[dict[str, Any]] = field(default_factory=list)
+    unchecked: list[str] = field(default_factory=list)
     extras: dict[str, Any] = field(default_factory=dict)
 
     @classmethod

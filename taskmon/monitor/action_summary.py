@@ -141,6 +141,8 @@ class ActionTally:
         self.held = held if held is not None else {}
         #: check names the running detectors can report (an expectation nobody checks cannot have held)
         self.reportable = reportable
+        #: checks a detector had nothing to read for in this action (ScoreDetails.unchecked): not held
+        self.unchecked: set[str] = set()
         self.state = state
         # the tracker's start (a behaviour tree knows when the scope opened, maybe before this frame)
         start = state.start_time if math.isfinite(state.start_time) and state.start_time <= time else time
@@ -191,6 +193,7 @@ class ActionTally:
             tally = self.detectors.get(name)
             if tally is not None:
                 tally.add(self.end, self.end_frame, score)
+            self.unchecked.update(score.details.unchecked)
         if math.isfinite(fused):
             self.end_scored = True
             self.fused_peak = fused if not math.isfinite(self.fused_peak) else max(self.fused_peak, fused)
@@ -237,7 +240,8 @@ class ActionTally:
             return {}
         violated = self.violated()
         return {e.name: Held(action=self.name, end=self.end, finished=self.ended) for e in action.expectations
-                if (self.ended or e.when == "always") and e.name in self.reportable and e.name not in violated}
+                if (self.ended or e.when == "always") and e.name in self.reportable and e.name not in violated
+                and e.name not in self.unchecked}
 
     def violated(self) -> set[str]:
         """Every check name a detector reported while alarming in this action."""

@@ -510,7 +510,8 @@ class Monitor:
         active = {n for name, names in self._reportable.items() if name not in self.degraded for n in names}
         violated = tally.violated()
         for expectation in action.expectations:
-            if expectation.name in active and expectation.name not in violated:
+            if expectation.name in active and expectation.name not in violated \
+                    and expectation.name not in tally.unchecked:
                 self._held.setdefault(expectation.name, Held(action=report.name, end=report.end))
 
     @staticmethod
