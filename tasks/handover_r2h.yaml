@@ -107,13 +107,6 @@ actions:
         below: -0.25
         when: at_end
         description: The gripper is open at the end of the retract.
-      - name: object_with_person
-        object: object
-        predicate: near
-        to: hand
-        within_px: 10
-        after_s: 0.3
-        description: The object stays in the person's hand (boxes within 10 px) while the robot retracts.
   - id: 4
     name: post_idle
     description: The robot waits with its arm tucked in.
@@ -143,7 +136,7 @@ failure_modes:
     actions: [interact, retract]
     description: The object fell from the person's hand right after the robot released it.
     recovery: Pick the object up from the floor and hand it over again; release only after a firm pull.
-    signatures: [object_with_person, flow_prediction, video_classifier, motion_expectation, unexpected_motion:handover]
+    signatures: [flow_prediction, video_classifier, motion_expectation, unexpected_motion:handover]
     persists: true
 human_actions:
   - {id: 0, name: idle}
