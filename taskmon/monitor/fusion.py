@@ -252,7 +252,7 @@ def rank_modes(task: TaskModel, action_name: str | None, fired: Sequence[Fired],
                held: Mapping[str, Held] | None = None) -> list[Candidate]:
     """Every failure mode possible in the action, ranked on the evidence, best first."""
     allowed = modes_in_action(task, action_name) if allowed is None else list(allowed)
-    names = {e.name for a in task.actions for e in a.expectations}
+    names = task.expectation_names()
     return rank_failure_modes(allowed, sorted(fired, key=lambda f: f.first_alarm), held, names)
 
 

@@ -270,7 +270,7 @@ class Monitor:
         self._held: dict[str, Held] = {}  # expectations checked and held in finished actions
         #: (name, start) of failed actions whose named mode a violated expectation backs (not motion alone)
         self._checked: set[tuple[str, float]] = set()
-        self._expectation_names = frozenset(e.name for a in self.task.actions for e in a.expectations)
+        self._expectation_names = self.task.expectation_names()
         #: (action, evidence features) of each failed action: what fit trains the learned identifier on
         self.failed_evidence: list[tuple[str, dict[str, float]]] = []
         self._lasting: Lasting | None = None  # a confirmed failure whose effect lasts (FailureMode.persists)

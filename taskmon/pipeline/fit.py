@@ -392,7 +392,7 @@ def nominal_violations(task: TaskModel, detectors: Sequence[Detector], trials: S
     trial's end); each violation item (``Score.details.items``) that names a
     YAML expectation is a bound the nominal data contradicts.
     """
-    yaml_names = {e.name for a in task.actions for e in a.expectations}
+    yaml_names = task.expectation_names()
     checkers = [d for d in detectors if yaml_names & set(d.signature_names())]
     found: dict[tuple[str, str], NominalViolation] = {}
 

@@ -488,6 +488,10 @@ class TaskModel(Strict):
                 return mode
         return None
 
+    def expectation_names(self) -> frozenset[str]:
+        """The names of every action's expectations (signal and object): what a signature may call one."""
+        return frozenset(e.name for a in self.actions for e in a.expectations)
+
     def known_objects(self) -> list[str]:
         """Objects an object expectation may name: ``objects``, those of object regions, end_effector."""
         names = list(self.objects)
