@@ -47,8 +47,9 @@ import numpy as np
 from taskmon.errors import TaskmonError, TrialError
 from taskmon.robot.model import BUNDLED_DIR, RobotModel
 from taskmon.task.loading import load_task, parse_task
-from taskmon.task.model import TaskModel
+from taskmon.task.model import END_EFFECTOR, TaskModel
 from taskmon.tracking.durations import action_lengths
+from taskmon.trial.boxes import box_gap, centre, fraction_inside
 from taskmon.trial.checks import has_modality
 from taskmon.trial.layouts import find_trials, load_trial, read_split
 from taskmon.trial.trial import WRENCH, WRENCH_AXES, Trial
@@ -60,8 +61,9 @@ HOLD_FRACTION = 0.2
 #: A force (N) or torque (N m) gap between two actions' nominal ranges smaller than this separates nothing.
 MIN_FORCE_GAP = 1.0
 MIN_TORQUE_GAP = 0.1
-#: A force axis whose nominal range within an action is at most this wide (N) gets a two-sided "steady" band
-#: at its nominal extremes plus max(STEADY_MARGIN, half the range): an unexpected push or contact.
+#: Every force axis not bounded otherwise gets a two-sided band at its nominal extremes plus max(STEADY_MARGIN,
+#: half the nominal range): an unexpected push or contact. Named "steady" when the range is at most STEADY_WIDTH
+#: (N), "band" when wider (an axis the action swings, such as the sideways force while carrying).
 STEADY_WIDTH = 3.0
 STEADY_MARGIN = 1.0
 #: Camera motion within an action below these counts as static (m, degrees).
@@ -75,6 +77,16 @@ PERSISTENCE_FRAMES = 4.5
 MOTION_TRIALS = 12
 #: An object counts as seen in an action when boxed in this fraction of its frames, in every trial.
 SEEN_FRACTION = 0.5
+#: Object expectations: ``inside`` when at least this share of the object's box lies in the other's box in every
+#: nominal frame (the bound: the nominal minimum minus INSIDE_MARGIN, not below INSIDE_FLOOR); ``near`` when the
+#: boxes are at most NEAR_FRACTION of the image width apart (the bound: the nominal maximum plus BOX_MARGIN of the
+#: width); ``still`` when the box centre moves at most STILL_FRACTION of the width (the bound: the same margin).
+INSIDE_MIN = 0.9
+INSIDE_MARGIN = 0.2
+INSIDE_FLOOR = 0.5
+NEAR_FRACTION = 0.02
+STILL_FRACTION = 0.01
+BOX_MARGIN = 0.02
 
 _GRIPPER_STATES = {-0.5: ("open", None, -0.25), 0.0: ("partly_closed", -0.25, 0.25), 0.5: ("closed", 0.25, None)}
 _EE_NAMES = ("end_effector", "ee_link", "tool0", "tcp", "gripper_link", "hand", "panda_hand", "ee", "wrist_3_link")
@@ -360,11 +372,12 @@ def _wrench_expectations(action_id: int, name: str, names: dict[int, str], range
     used = {line.split("signal: wrench.", 1)[1] for line in lines if "signal: wrench." in line}
     for axis in range(3):
         lo, hi = mine[axis]
-        if WRENCH_AXES[axis] in used or not (math.isfinite(lo) and math.isfinite(hi)) or hi - lo > STEADY_WIDTH:
+        if WRENCH_AXES[axis] in used or not (math.isfinite(lo) and math.isfinite(hi)):
             continue
         margin = max(STEADY_MARGIN, (hi - lo) / 2)
         signal = f"wrench.{WRENCH_AXES[axis]}"
-        lines += [f"      - name: {name}_{WRENCH_AXES[axis]}_steady",
+        word = "steady" if hi - lo <= STEADY_WIDTH else "band"
+        lines += [f"      - name: {name}_{WRENCH_AXES[axis]}_{word}",
                   f"        signal: {signal}",
                   f"        above: {_num(_floor(lo - margin))}  # min over {n} nominal trials ({lo:.2f} N) minus "
                   f"max({STEADY_MARGIN:g} N, half the nominal range)",
@@ -412,6 +425,135 @@ def _seen_objects(segments: list[_Segment]) -> list[str]:
                 seen.add(obj)
         common = seen if common is None else common & seen
     return sorted(common or [])
+
+
+def _box_series(seg: _Segment, obj: str) -> np.ndarray:
+    boxes = seg.trial.object_boxes.get(obj)
+    if boxes is None:
+        return np.full((seg.end - seg.start + 1, 4), np.nan)
+    return np.asarray(boxes[seg.start:seg.end + 1], dtype=np.float64)
+
+
+def _pair_values(seg: _Segment, subject: str, other: str, predicate: str) -> np.ndarray:
+    """Per frame of the segment: the predicate's reading (NaN where a box is missing: no opinion)."""
+    a, b = _box_series(seg, subject), _box_series(seg, other)
+    out = np.full(len(a), np.nan)
+    for k in range(len(a)):
+        if np.all(np.isfinite(a[k])) and np.all(np.isfinite(b[k])):
+            out[k] = fraction_inside(a[k], b[k]) if predicate == "inside" else box_gap(a[k], b[k])
+    return out
+
+
+def _settling(segs: list[_Segment], values: list[np.ndarray], holds: Any, fps: float) -> str | None:
+    """'always' (with the latest settling time), 'at_end' or None: when the nominal readings hold."""
+    settles, durations, ends = [], [], []
+    for seg, v in zip(segs, values):
+        seen = np.flatnonzero(np.isfinite(v))
+        if not len(seen):
+            return None
+        ok = holds(v[seen])
+        ends.append(bool(ok[-1]))
+        off = seen[~ok]
+        times = seg.times
+        settles.append(float(times[off[-1] + 1]) if len(off) and off[-1] + 1 < len(times) else
+                       (math.inf if len(off) else 0.0))
+        durations.append(float(times[-1]) + 1.0 / fps)
+    if max(settles) <= HOLD_FRACTION * min(durations):
+        return "always"
+    return "at_end" if all(ends) else None
+
+
+def _object_expectations(name: str, segs: list[_Segment], objects: list[str], width: int, fps: float) -> list[str]:
+    """YAML lines of the object expectations (inside, near, still) an action's nominal boxes support."""
+    if not width:
+        return []
+    n = len(segs)
+    runs = f"{n} nominal runs of the action"
+    margin_px = BOX_MARGIN * width
+    lines: list[str] = []
+    inside_pairs: set[frozenset[str]] = set()
+    subjects = [o for o in objects if o != END_EFFECTOR]
+
+    def timing(when: str, values: list[np.ndarray], holds: Any) -> tuple[list[np.ndarray], list[str], float]:
+        """The readings the bound rests on, the YAML lines of the timing, and the after_s used."""
+        if when == "at_end":
+            last = [v[np.flatnonzero(np.isfinite(v))[-1:]] for v in values]
+            return last, ["        when: at_end  # it holds at the end of all " + runs], 0.0
+        settle = 0.0
+        for seg, v in zip(segs, values):
+            seen = np.flatnonzero(np.isfinite(v))
+            off = seen[~holds(v[seen])]
+            if len(off):
+                settle = max(settle, float(seg.times[off[-1] + 1]))
+        if settle <= 0:
+            return values, [], 0.0
+        after = _ceil(settle + 1.0 / fps)
+        kept = [v[seg.times >= after - 1e-9] for seg, v in zip(segs, values)]
+        return kept, [f"        after_s: {_num(after)}  # latest settling over {runs} ({settle:.3f} s) plus one "
+                      f"frame"], after
+
+    for subject in subjects:
+        for other in objects:
+            if other == subject:
+                continue
+            values = [_pair_values(seg, subject, other, "inside") for seg in segs]
+            holds = (lambda v: v >= INSIDE_MIN)  # noqa: E731
+            when = _settling(segs, values, holds, fps)
+            if when is None:
+                continue
+            kept, timing_lines, _ = timing(when, values, holds)
+            low = min(float(np.nanmin(v)) for v in kept if np.any(np.isfinite(v)))
+            bound = max(INSIDE_FLOOR, _floor(low - INSIDE_MARGIN, 1))
+            inside_pairs.add(frozenset((subject, other)))
+            lines += [f"      - name: {name}_{_name(subject, 'object')}_in_{_name(other, 'object')}",
+                      f"        object: {subject}",
+                      "        predicate: inside",
+                      f"        of: {other}",
+                      f"        fraction: {_num(bound)}  # min share of its box inside {other}'s over {runs} "
+                      f"({low:.2f}) minus {INSIDE_MARGIN:g}, not below {INSIDE_FLOOR:g}",
+                      *timing_lines,
+                      f"        description: The {subject} lies inside the {other} (as in all {runs})."]
+    for subject in subjects:
+        for other in objects:
+            if other == subject or frozenset((subject, other)) in inside_pairs or (
+                    other in subjects and other < subject):  # near is symmetric: one line per pair
+                continue
+            values = [_pair_values(seg, subject, other, "near") for seg in segs]
+            holds = (lambda v: v <= NEAR_FRACTION * width)  # noqa: E731
+            when = _settling(segs, values, holds, fps)
+            if when is None:
+                continue
+            kept, timing_lines, _ = timing(when, values, holds)
+            high = max(float(np.nanmax(v)) for v in kept if np.any(np.isfinite(v)))
+            bound = _ceil(high + margin_px, 1)
+            lines += [f"      - name: {name}_{_name(subject, 'object')}_near_{_name(other, 'object')}",
+                      f"        object: {subject}",
+                      "        predicate: near",
+                      f"        to: {other}",
+                      f"        within_px: {_num(bound)}  # max gap between the boxes over {runs} ({high:.1f} px) "
+                      f"plus {BOX_MARGIN:.0%} of the {width} px image width",
+                      *timing_lines,
+                      f"        description: The {subject} stays at the {other} (as in all {runs})."]
+    for subject in subjects:
+        moves = []
+        for seg in segs:
+            boxes = _box_series(seg, subject)
+            seen = np.flatnonzero(np.all(np.isfinite(boxes), axis=1))
+            if not len(seen):
+                moves = []
+                break
+            centres = np.array([centre(boxes[k]) for k in seen])
+            moves.append(float(np.linalg.norm(centres - centres[0], axis=1).max()))
+        if not moves or max(moves) > STILL_FRACTION * width:
+            continue
+        bound = _ceil(max(moves) + margin_px, 1)
+        lines += [f"      - name: {name}_{_name(subject, 'object')}_still",
+                  f"        object: {subject}",
+                  "        predicate: still",
+                  f"        within_px: {_num(bound)}  # max motion of its box centre over {runs} ({max(moves):.1f} "
+                  f"px) plus {BOX_MARGIN:.0%} of the {width} px image width",
+                  f"        description: The {subject} does not move (as in all {runs})."]
+    return lines
 
 
 # -- the robot ------------------------------------------------------------------------------------------------
@@ -583,6 +725,8 @@ def draft_task(trials_dir: str | Path, out: str | Path, *, mapping: str | Path |
             exp += _gripper_expectation(a, segs, fps)
         if ranges is not None:
             exp += _wrench_expectations(action_id, a, names, ranges, n)
+        if "video" in modalities:
+            exp += _object_expectations(a, segs, _seen_objects(segs), width, fps)
         if exp:
             L.append("    expectations:")
             L += exp
