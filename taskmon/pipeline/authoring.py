@@ -87,6 +87,8 @@ INSIDE_FLOOR = 0.5
 NEAR_FRACTION = 0.02
 STILL_FRACTION = 0.01
 BOX_MARGIN = 0.02
+#: A drafted failure mode's signatures: the expectations violated in at least this share of its labelled trials.
+MODE_SIGNATURE_SHARE = 0.5
 
 _GRIPPER_STATES = {-0.5: ("open", None, -0.25), 0.0: ("partly_closed", -0.25, 0.25), 0.5: ("closed", 0.25, None)}
 _EE_NAMES = ("end_effector", "ee_link", "tool0", "tcp", "gripper_link", "hand", "panda_hand", "ee", "wrist_3_link")
@@ -157,6 +159,22 @@ def read_nominal_trials(folder: str | Path, mapping: str | Path | None = None) -
     if not trials:
         raise TrialError(f"{folder}: no nominal trial to draft a task from")
     return trials, notes
+
+
+def read_failed_trials(folder: str | Path) -> list[Trial]:
+    """The labelled failed trials ``init`` may draft failure modes from: those of a dataset folder's ``train``
+    and ``val`` splits (never ``test``: what a draft is evaluated on), all of them without a split; none for
+    bags, which carry no outcome."""
+    folder = Path(folder)
+    split = read_split(folder)
+    paths = find_trials(folder) if split is None else [p for name in ("train", "val") if name in split
+                                                        for p in find_trials(folder, name)]
+    failed = []
+    for path in paths:
+        trial = load_trial(path)
+        if trial.labels.is_nominal is False and trial.labels.outcome:
+            failed.append(trial)
+    return failed
 
 
 def _json(path: Path) -> Any:
@@ -463,9 +481,10 @@ def _settling(segs: list[_Segment], values: list[np.ndarray], holds: Any, fps: f
     return "at_end" if all(ends) else None
 
 
-def _object_expectations(name: str, segs: list[_Segment], objects: list[str], width: int, fps: float) -> list[str]:
-    """YAML lines of the object expectations (inside, near, still) an action's nominal boxes support."""
-    if not width:
+def _object_expectations(name: str, segs: list[_Segment], objects: list[str], width: int, height: int,
+                         fps: float) -> list[str]:
+    """YAML lines of the object expectations (visible, inside, near, still) an action's nominal boxes support."""
+    if not width or not height:
         return []
     n = len(segs)
     runs = f"{n} nominal runs of the action"
@@ -473,6 +492,24 @@ def _object_expectations(name: str, segs: list[_Segment], objects: list[str], wi
     lines: list[str] = []
     inside_pairs: set[frozenset[str]] = set()
     subjects = [o for o in objects if o != END_EFFECTOR]
+    image = np.array([0.0, 0.0, width - 1.0, height - 1.0])
+    for subject in subjects:  # boxed in every frame and in the image: a missing box means it left the view
+        shares = []
+        for seg in segs:
+            boxes = _box_series(seg, subject)
+            if not np.all(np.isfinite(boxes)):
+                shares = []
+                break
+            shares.append(min(fraction_inside(b, image) for b in boxes))
+        if not shares or min(shares) < INSIDE_MIN:
+            continue
+        bound = max(INSIDE_FLOOR, _floor(min(shares) - INSIDE_MARGIN, 1))
+        lines += [f"      - name: {name}_{_name(subject, 'object')}_in_view",
+                  f"        object: {subject}",
+                  "        predicate: visible",
+                  f"        fraction: {_num(bound)}  # min share of its box in the image over {runs} "
+                  f"({min(shares):.2f}; boxed in every frame) minus {INSIDE_MARGIN:g}, not below {INSIDE_FLOOR:g}",
+                  f"        description: The {subject} stays in view (boxed in every frame of all {runs})."]
 
     def timing(when: str, values: list[np.ndarray], holds: Any) -> tuple[list[np.ndarray], list[str], float]:
         """The readings the bound rests on, the YAML lines of the timing, and the after_s used."""
@@ -554,6 +591,87 @@ def _object_expectations(name: str, segs: list[_Segment], objects: list[str], wi
                   f"px) plus {BOX_MARGIN:.0%} of the {width} px image width",
                   f"        description: The {subject} does not move (as in all {runs})."]
     return lines
+
+
+# -- failure modes from labelled failed trials -------------------------------------------------------------------
+def _violated(task: TaskModel, detectors: Sequence[Any], trial: Trial) -> set[str]:
+    """The expectations violated anywhere in a trial (every failed action's evidence), by the expectations detector."""
+    from taskmon.monitor.monitor import Monitor
+    from taskmon.monitor.offline import run_monitor
+    from taskmon.tracking.timeline import tracker_for
+
+    names = task.expectation_names()
+    monitor = Monitor(task, detectors, tracker_for(task, trial), trial_name=trial.name)
+    run_monitor(monitor, trial, with_frames=False)
+    return {key[4:] for _, features in monitor.failed_evidence for key in features
+            if key.startswith("sig:") and key[4:] in names}
+
+
+def _failure_modes(task: TaskModel, failed: Sequence[Trial], names: dict[int, str]) -> tuple[list[str], list[str]]:
+    """YAML lines of a failure mode per labelled outcome of the failed trials, and notes.
+
+    A mode's actions are those its labelled frames fall in; it ``persists`` when every one of its labelled
+    failures lasts to the trial's end; its signatures are the drafted expectations that at least
+    MODE_SIGNATURE_SHARE of its trials violate, else the video detector (nothing drafted caught it).
+    """
+    from taskmon.detectors.discovery import build_detectors
+
+    by_class: dict[int, list[Trial]] = {}
+    for trial in failed:
+        if trial.actions is not None and trial.labels.anomalies:
+            by_class.setdefault(int(trial.labels.outcome), []).append(trial)  # type: ignore[arg-type]
+    if not by_class:
+        return [], []
+    detectors = build_detectors(task, only=["expectations"])
+    for d in detectors:
+        d.fitted = True  # rule-based: the YAML's bounds, nothing to fit
+    video = any(d.type == "motion_expectation" for d in task.detectors)
+    lines: list[str] = []
+    notes: list[str] = []
+    used: set[str] = set()
+    for class_id in sorted(by_class):
+        trials = by_class[class_id]
+        label = trials[0].labels.outcome_name or f"failure_{class_id}"
+        mode = _name(label, "failure")
+        if mode in used:
+            mode = f"{mode}_{class_id}"
+        used.add(mode)
+        actions: list[int] = []
+        lasting = 0
+        counts: dict[str, int] = {}
+        for trial in trials:
+            mask = trial.labels.frame_mask(trial.n_frames)
+            for action_id in dict.fromkeys(int(a) for a in np.asarray(trial.actions)[mask]):
+                if action_id in names and action_id not in actions:
+                    actions.append(action_id)
+            lasting += bool(mask[-1])
+            for name in _violated(task, detectors, trial):
+                counts[name] = counts.get(name, 0) + 1
+        if not actions:
+            continue
+        k = len(trials)
+        signatures = sorted((n for n, c in counts.items() if c >= MODE_SIGNATURE_SHARE * k),
+                            key=lambda n: (-counts[n], n))
+        origin = (f"expectations violated in at least {MODE_SIGNATURE_SHARE:.0%} of its {k} labelled trials "
+                  f"(most often first)")
+        if not signatures:
+            signatures = ["motion_expectation"] if video else ["expectations"]
+            origin = (f"no drafted expectation is violated in {MODE_SIGNATURE_SHARE:.0%} of its {k} labelled "
+                      f"trials: left to the {'video detector' if video else 'expectations detector'}")
+        order = {a: i for i, a in enumerate(names)}
+        actions.sort(key=lambda a: order[a])
+        persists = lasting == k
+        lines += [f"  - name: {mode}  # the outcome_name of its labels",
+                  f"    class_id: {class_id}  # the outcome id in its labels",
+                  f"    actions: [{', '.join(names[a] for a in actions)}]  # the actions its labelled frames fall in",
+                  f"    description: Drafted from {k} labelled failed trials ({trials[0].name}"
+                  f"{', ...' if k > 1 else ''}); say what an operator should read.",
+                  "    # recovery: what the operator should do",
+                  f"    signatures: [{', '.join(signatures)}]  # {origin}",
+                  f"    persists: {'true' if persists else 'false'}  # the labelled failure lasts to the trial's end "
+                  f"in {lasting} of {k} trials"]
+        notes.append(f"failure mode {mode} drafted from {k} labelled failed trials")
+    return lines, notes
 
 
 # -- the robot ------------------------------------------------------------------------------------------------
@@ -691,6 +809,7 @@ def draft_task(trials_dir: str | Path, out: str | Path, *, mapping: str | Path |
     durations = action_lengths(trials)
     ranges = _wrench_ranges(order, segments) if "wrench" in modalities else None
     width = int(camera_info["width"]) if camera_info else 0
+    height = int(camera_info["height"]) if camera_info else 0
     for action_id in order:
         segs = segments[action_id]
         lengths = durations.get(action_id, [])
@@ -726,7 +845,7 @@ def draft_task(trials_dir: str | Path, out: str | Path, *, mapping: str | Path |
         if ranges is not None:
             exp += _wrench_expectations(action_id, a, names, ranges, n)
         if "video" in modalities:
-            exp += _object_expectations(a, segs, _seen_objects(segs), width, fps)
+            exp += _object_expectations(a, segs, _seen_objects(segs), width, height, fps)
         if exp:
             L.append("    expectations:")
             L += exp
@@ -759,4 +878,14 @@ def draft_task(trials_dir: str | Path, out: str | Path, *, mapping: str | Path |
              f"{fps:.4g} fps: an alarm must outlast single-frame flicker")
     text = "\n".join(L) + "\n"
     task = parse_task(text, file=str(out))  # the draft must be a valid task; a problem here is a bug of init
+    failed = read_failed_trials(folder) if mapping is None else []
+    modes, mode_notes = _failure_modes(task, failed, names) if failed else ([], [])
+    if modes:
+        at = L.index("failure_modes: []")
+        stub_end = L.index("detectors:")
+        L[at:stub_end] = ["failure_modes:  # one per outcome of the labelled failed trials: review the names, "
+                          "descriptions and signatures", *modes]
+        notes += mode_notes
+        text = "\n".join(L) + "\n"
+        task = parse_task(text, file=str(out))
     return Draft(text=text, task=task, trials=n, notes=notes)
