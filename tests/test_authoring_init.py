@@ -78,38 +78,67 @@ def test_draft_bounds_hold_on_the_nominal_trials(draft: Path, dataset: Path, tmp
 
 
 def test_draft_fits_and_evaluates_like_the_bundled_task(draft: Path, dataset: Path, tmp_path: Path) -> None:
-    # the draft leaves the failure modes to the user (commented stubs), so it cannot know which of them last
-    # (`persists: true` holds a failure flagged to the trial's end, as the simulator labels it), and it drafts
-    # no expectations about objects yet (visible / still: docs/authoring.md): compare with the bundled YAML
-    # without that knowledge
-    import yaml as pyyaml
-
-    from taskmon.task.loading import bundled_tasks_dir
-
-    data = pyyaml.safe_load((bundled_tasks_dir() / "bookshelf_place.yaml").read_text())
-    objects = {e["name"] for a in data["actions"] for e in a.get("expectations", []) if "predicate" in e}
-    assert objects, "the bundled task has object expectations"
-    for action in data["actions"]:
-        action["expectations"] = [e for e in action.get("expectations", []) if e["name"] not in objects]
-    for mode in data["failure_modes"]:
-        mode.pop("persists", None)
-        mode["signatures"] = [s for s in mode["signatures"] if s not in objects]
-    bundled = tmp_path / "bookshelf_place.yaml"
-    bundled.write_text(pyyaml.safe_dump(data, sort_keys=False))
+    # the whole hand-written YAML (object expectations, failure modes that persist) against the draft, which
+    # drafts its own object expectations from the nominal boxes and has no failure modes (the dataset's failed
+    # trials are all in its test split, which init never reads)
     fused = {}
-    for label, yaml in (("bundled", str(bundled)), ("draft", str(draft))):
+    for label, yaml in (("bundled", "bookshelf_place"), ("draft", str(draft))):
         models, out = tmp_path / f"{label}_models", tmp_path / f"{label}_eval"
         assert main(["-q", "fit", "--task", yaml, "--trials", str(dataset), "--out", str(models), "--quiet"]) == 0
         assert main(["-q", "eval", "--task", yaml, "--trials", str(dataset), "--models", str(models),
                      "--out", str(out), "--quiet"]) == 0
         fused[label] = json.loads((out / "metrics.json").read_text())["fused"]
-    # within 0.05 of the hand-written YAML, or better (on these trials the draft's force bands catch the
-    # pushes and the disturbed books the bundled YAML leaves to the video)
     assert fused["draft"]["frame_auc_roc"] >= fused["bundled"]["frame_auc_roc"] - 0.05, fused
     # trial FPR: at most 5 %, or no worse than the bundled YAML's on the same trials: with 4 nominal training
     # trials the motion expectation of either YAML may flag one of the 2 nominal test trials (the 5 % target
     # at full size is benchmarks/init_vs_bundled.py's)
     assert fused["draft"]["fpr"] <= max(0.05, fused["bundled"]["fpr"]), fused
+
+
+def test_draft_states_what_the_objects_do(draft: Path) -> None:
+    """From the nominal boxes alone: the book stays in view and on the shelf while the arm retracts (what
+    the bundled YAML's book_in_view says by hand), it is held at the gripper while carried in."""
+    task = load_task(draft)
+    checks = {a.name: {(e.predicate, e.object, e.target): e for e in a.object_expectations} for a in task.actions}
+    assert ("visible", "book", None) in checks["retract"]
+    inside = checks["retract"][("inside", "book", "shelf")]
+    assert 0.5 <= inside.fraction <= 0.8 and inside.when == "always"
+    assert ("near", "book", "end_effector") in checks["place"]
+    assert ("near", "book", "end_effector") not in checks["retract"]  # let go of: the gripper leaves it
+    for action in task.actions:  # the end effector is the robot: never the subject of a check
+        assert all(e.object != "end_effector" for e in action.object_expectations)
+
+
+def test_failure_modes_drafted_from_labelled_failures(dataset: Path, tmp_path: Path) -> None:
+    """With labelled failed trials in the val split, init drafts one mode per outcome: its class id, the
+    actions its labelled frames fall in, and persists exactly when every labelled failure lasts to the end."""
+    from taskmon.trial.layouts import find_trials, load_trial, read_split
+
+    split = read_split(dataset)
+    failed = [p.name for p in find_trials(dataset, "test") if load_trial(p).labels.is_nominal is False]
+    assert failed, "the dataset has failed test trials"
+    copy = tmp_path / "data"
+    copy.mkdir()
+    for p in find_trials(dataset):
+        (copy / p.name).symlink_to(p)
+    split["val"] = split.get("val", []) + failed
+    split["test"] = [t for t in split["test"] if t not in failed]
+    (copy / "split.json").write_text(json.dumps(split))
+    out = tmp_path / "with_modes.yaml"
+    assert main(["init", "--trials", str(copy), "--task-name", "with_modes", "--out", str(out)]) == 0
+    task = load_task(out)
+    trials = [load_trial(copy / name) for name in failed]
+    outcomes = {t.labels.outcome_name: t.labels.outcome for t in trials}
+    assert {m.name: m.class_id for m in task.failure_modes} == outcomes
+    for mode in task.failure_modes:
+        mine = [t for t in trials if t.labels.outcome == mode.class_id]
+        lasting = all(t.labels.frame_mask(t.n_frames)[-1] for t in mine)
+        assert mode.persists == lasting, mode.name
+        labelled = {task.action_by_id(int(a)).name for t in mine
+                    for a in t.actions[t.labels.frame_mask(t.n_frames)]}
+        assert set(mode.actions) == labelled
+        assert mode.signatures
+    assert main(["validate", str(out), "--trials", str(copy)]) == 0
 
 
 def test_init_refuses_data_without_a_timeline(tmp_path: Path, dataset: Path) -> None:
@@ -149,3 +178,27 @@ def test_init_from_real_bags_through_a_mapping(real_fixtures: Path, tmp_path: Pa
     place = {e.name: e for e in task.action_by_name("place").expectations}
     assert place["place_gripper_becomes_open"].when == "eventually"
     assert task.modalities == ["joints", "wrench", "gripper"]
+
+
+def test_second_robot_draft_evaluates_like_its_bundled_task(tmp_path: Path) -> None:
+    """The new user on the second robot (a fixed arm, a tripod camera): nominal trials in, init, fit, eval with no
+    hand edits, beside the hand-written tabletop_bin_place.yaml: the draft's object checks (the item at the
+    gripper while carried, in the bin from the place on) and force bands carry its AUC to within 0.05."""
+    data = tmp_path / "tabletop"
+    simulate_dataset("tabletop_bin_place", 30, 7, data, failure_rate=0.5, size=(128, 96))
+    draft = tmp_path / "tabletop_draft.yaml"
+    assert main(["init", "--trials", str(data), "--task-name", "my_bin_place", "--out", str(draft)]) == 0
+    task = load_task(draft)
+    checks = {a.name: {(e.predicate, e.object, e.target) for e in a.object_expectations} for a in task.actions}
+    assert ("near", "object", "end_effector") in checks["carry"]
+    assert ("inside", "object", "bin") in checks["retreat"]
+    assert any(e.name == "carry_fy_band" for e in task.action_by_name("carry").expectations)  # the carry swings fy
+    fused = {}
+    for label, yaml in (("bundled", "tabletop_bin_place"), ("draft", str(draft))):
+        models, out = tmp_path / f"{label}_models", tmp_path / f"{label}_eval"
+        assert main(["-q", "fit", "--task", yaml, "--trials", str(data), "--out", str(models), "--quiet"]) == 0
+        assert main(["-q", "eval", "--task", yaml, "--trials", str(data), "--models", str(models),
+                     "--out", str(out), "--quiet"]) == 0
+        fused[label] = json.loads((out / "metrics.json").read_text())["fused"]
+    assert fused["draft"]["frame_auc_roc"] >= fused["bundled"]["frame_auc_roc"] - 0.05, fused
+    assert fused["draft"]["fpr"] <= max(0.05, fused["bundled"]["fpr"]), fused
