@@ -24,10 +24,15 @@ where it came from:
   action, **camera motion** static / moving per action from the camera poses
   (``camera_matrix.npy``, else the URDF's kinematics), scene motion left to
   the ``motion_expectation`` detector, which learns it;
-- **failure-mode stubs** as comments, for the user to fill in.
+- **object expectations** from the same boxes (:func:`_object_expectations`):
+  ``visible`` (boxed and in view in every nominal frame), ``inside``, ``near``
+  and ``still``, each where every nominal run supports it, with a margin;
+- **failure modes** from labelled failed trials of the ``train`` / ``val``
+  splits when there are any (:func:`_failure_modes`), else stubs as comments
+  for the user to fill in.
 
 Trials: a dataset folder (its ``train`` split when ``split.json`` exists;
-failed trials left out), or with a bag ``mapping`` every ROS bag in the
+failed trials left out of what is measured), or with a bag ``mapping`` every ROS bag in the
 folder (:func:`taskmon.trial.bags.import_bag`).
 """
 
