@@ -39,6 +39,18 @@ def draft(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+def fit_and_eval(yamls: dict[str, str], data: Path, tmp_path: Path) -> dict[str, dict]:
+    """``taskmon fit`` then ``taskmon eval`` of each task YAML on the same trials: the fused metrics of each."""
+    fused = {}
+    for label, yaml in yamls.items():
+        models, out = tmp_path / f"{label}_models", tmp_path / f"{label}_eval"
+        assert main(["-q", "fit", "--task", yaml, "--trials", str(data), "--out", str(models), "--quiet"]) == 0
+        assert main(["-q", "eval", "--task", yaml, "--trials", str(data), "--models", str(models),
+                     "--out", str(out), "--quiet"]) == 0
+        fused[label] = json.loads((out / "metrics.json").read_text())["fused"]
+    return fused
+
+
 def test_draft_measures_the_task(draft: Path) -> None:
     task = load_task(draft)
     bundled = load_task("bookshelf_place")
@@ -81,13 +93,7 @@ def test_draft_fits_and_evaluates_like_the_bundled_task(draft: Path, dataset: Pa
     # the whole hand-written YAML (object expectations, failure modes that persist) against the draft, which
     # drafts its own object expectations from the nominal boxes and has no failure modes (the dataset's failed
     # trials are all in its test split, which init never reads)
-    fused = {}
-    for label, yaml in (("bundled", "bookshelf_place"), ("draft", str(draft))):
-        models, out = tmp_path / f"{label}_models", tmp_path / f"{label}_eval"
-        assert main(["-q", "fit", "--task", yaml, "--trials", str(dataset), "--out", str(models), "--quiet"]) == 0
-        assert main(["-q", "eval", "--task", yaml, "--trials", str(dataset), "--models", str(models),
-                     "--out", str(out), "--quiet"]) == 0
-        fused[label] = json.loads((out / "metrics.json").read_text())["fused"]
+    fused = fit_and_eval({"bundled": "bookshelf_place", "draft": str(draft)}, dataset, tmp_path)
     assert fused["draft"]["frame_auc_roc"] >= fused["bundled"]["frame_auc_roc"] - 0.05, fused
     # trial FPR: at most 5 %, or no worse than the bundled YAML's on the same trials: with 4 nominal training
     # trials the motion expectation of either YAML may flag one of the 2 nominal test trials (the 5 % target
@@ -193,12 +199,6 @@ def test_second_robot_draft_evaluates_like_its_bundled_task(tmp_path: Path) -> N
     assert ("near", "object", "end_effector") in checks["carry"]
     assert ("inside", "object", "bin") in checks["retreat"]
     assert any(e.name == "carry_fy_band" for e in task.action_by_name("carry").expectations)  # the carry swings fy
-    fused = {}
-    for label, yaml in (("bundled", "tabletop_bin_place"), ("draft", str(draft))):
-        models, out = tmp_path / f"{label}_models", tmp_path / f"{label}_eval"
-        assert main(["-q", "fit", "--task", yaml, "--trials", str(data), "--out", str(models), "--quiet"]) == 0
-        assert main(["-q", "eval", "--task", yaml, "--trials", str(data), "--models", str(models),
-                     "--out", str(out), "--quiet"]) == 0
-        fused[label] = json.loads((out / "metrics.json").read_text())["fused"]
+    fused = fit_and_eval({"bundled": "tabletop_bin_place", "draft": str(draft)}, data, tmp_path)
     assert fused["draft"]["frame_auc_roc"] >= fused["bundled"]["frame_auc_roc"] - 0.05, fused
     assert fused["draft"]["fpr"] <= max(0.05, fused["bundled"]["fpr"]), fused
