@@ -48,18 +48,20 @@ from pathlib import Path
 
 import numpy as np
 
-from taskmon.detectors.score import fpr_upper_bound, windowed_max
+from taskmon.detectors.contract import TrialScores
+from taskmon.detectors.score import Calibration, fpr_upper_bound, windowed_max
 from taskmon.features.store import shared_features
 from taskmon.metrics.anomaly import auc_roc
-from taskmon.pipeline.calibration import calibrate_fusion
+from taskmon.pipeline.calibration import FUSION_METHODS, FusedScores, calibrate_fusion
 from taskmon.pipeline.fit import calibrate_detector, detectors_for, select_trials
 from taskmon.task import load_task
 from taskmon.tracking.durations import expected_durations
 from taskmon.trial.layouts import find_trials, load_trial
 
-TASKS = ("bookshelf_place", "handover_r2h", "handover_h2r", "armbench_pick_place")
+TASKS = ("bookshelf_place", "handover_r2h", "handover_h2r", "armbench_pick_place", "tabletop_bin_place")
 RESIDUALS = ("camera_residual", "body_residual", "flow_prediction")
-VIDEO_TASKS = ("bookshelf_place", "handover_r2h", "handover_h2r")
+VIDEO_TASKS = ("bookshelf_place", "handover_r2h", "handover_h2r", "tabletop_bin_place")
+SCORES_FILE = "scores.json"  # every raw score the metrics are computed from (``--from-scores`` reads it back)
 
 
 def simulate(task: str, out: Path, trials: int, seed: int, size: str, failure_rate: float, workers: int = 1) -> None:
@@ -95,7 +97,27 @@ def rates(flags: list[bool], failed: list[bool]) -> dict:
             "recall": round(sum(failures) / len(failures), 4) if failures else None, "failed_trials": len(failures)}
 
 
-def run_task(name: str, args: argparse.Namespace, out: Path) -> dict:
+def _scores_json(s: TrialScores) -> dict:
+    return {"name": s.name, "trial_id": s.trial_id, "out_of_fold": s.out_of_fold, "times": s.times.tolist(),
+            "action_ids": s.action_ids.tolist(), "values": s.values.tolist()}
+
+
+def _scores_back(data: dict) -> TrialScores:
+    out = TrialScores.__new__(TrialScores)
+    out.name, out.trial_id, out.out_of_fold = data["name"], int(data["trial_id"]), bool(data["out_of_fold"])
+    out.times = np.asarray(data["times"], dtype=np.float64)
+    out.action_ids = np.asarray(data["action_ids"], dtype=np.int64)
+    out.values = np.asarray([np.nan if v is None else v for v in data["values"]], dtype=np.float64)
+    return out
+
+
+def score_task(name: str, args: argparse.Namespace, out: Path) -> dict:
+    """Simulate, fit, calibrate (frame and trial modes) and score the test trials: every raw score, saved.
+
+    The expensive part; what the metrics need lands in OUT/TASK/scores.json, so that
+    :func:`evaluate_task` (and ``--from-scores``) computes them again in seconds with other fusion
+    methods or code.
+    """
     data_dir = out / name / "data"
     simulate(name, data_dir, args.trials, args.seed, args.size, args.failure_rate, args.workers)
     heldout_dir = out / name / "heldout_nominal"
@@ -108,44 +130,74 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict:
     window = task.fusion.min_duration()
     data = select_trials(data_dir)
     durations = expected_durations(task, data.nominal_train)
-    result: dict = {"detectors": {}, "fused": {}, "window_s": window,
-                    "nominal_train": len(data.nominal_train), "calibration_trials": len(data.calibration)}
     modes = ["frame", *(f"trial@{t:g}" for t in args.target_trial_fpr)]
-    cals: dict[str, dict] = {m: {} for m in modes}
+    saved: dict = {"task": name, "base": base, "extra": extra, "window_s": window, "modes": modes,
+                   "targets": [None, *args.target_trial_fpr], "detectors": {},
+                   "nominal_train": len(data.nominal_train), "calibration_trials": len(data.calibration),
+                   "calibrations": {m: {} for m in modes}, "calibration_scores": {}, "nominal_scores": {}}
     seconds = {m: 0.0 for m in modes}
+    seen: set[int] = set()
+    nominal = [t for t in [*data.nominal_train, *data.calibration] if not (id(t) in seen or seen.add(id(t)))]
     with shared_features():
         for d in detectors:
             d.expected_durations = dict(durations)
             start = time.perf_counter()
             d.fit(data.labelled_train if d.learns_from_failures else data.nominal_train)
-            result["detectors"].setdefault(d.instance_name, {})["fit_s"] = round(time.perf_counter() - start, 2)
+            saved["detectors"].setdefault(d.instance_name, {})["fit_s"] = round(time.perf_counter() - start, 2)
             trial_scores = None
             for trial in data.calibration:  # untimed: both modes then find the features warm (not only the second)
                 d.trial_scores(trial)
-            for mode, target in zip(modes, [None, *args.target_trial_fpr]):
+            for mode, target in zip(modes, saved["targets"]):
                 start = time.perf_counter()
                 info = calibrate_detector(d, data, args.target_fpr, target, None)
                 seconds[mode] += time.perf_counter() - start
-                cals[mode][d.instance_name] = copy.deepcopy(d.calibration)
+                saved["calibrations"][mode][d.instance_name] = d.calibration.to_json() if d.calibration else None
                 if target is not None:
-                    result["detectors"][d.instance_name][f"calibration {mode}"] = info
+                    saved["detectors"][d.instance_name][f"calibration {mode}"] = info
                     trial_scores = trial_scores or list(d.calibration_scores)
-            d.calibration_scores = trial_scores or d.calibration_scores
+            if trial_scores:  # the kept (out-of-fold) scores the fused calibration reads
+                saved["calibration_scores"][d.instance_name] = [_scores_json(s) for s in trial_scores]
+            elif len(saved["targets"]) > 1:  # fixed thresholds: the fused calibration replays it on the nominal trials
+                saved["nominal_scores"][d.instance_name] = [_scores_json(d.trial_scores(t)) for t in nominal]
         paths = [*find_trials(data_dir, "test"), *(find_trials(heldout_dir) if args.heldout_nominal else [])]
-        scores, failed, labels = [], [], []
+        saved["test"] = []
         for path in paths:  # one trial in memory at a time: a held-out set of hundreds fits
             trial = load_trial(path)
-            scores.append({d.instance_name: d.trial_scores(trial) for d in detectors})
             bad = trial.labels.is_nominal is False
-            failed.append(bad)
-            labels.append(trial.labels.frame_mask(trial.n_frames) if bad else np.zeros(trial.n_frames, bool))
-    result["test_trials"] = len(paths)
-    result["heldout_nominal_trials"] = args.heldout_nominal
-    for bad, lab in zip(failed, labels):
-        if bad and not lab.any():
-            lab[:] = True
-    label_all = np.concatenate(labels)
+            labels = trial.labels.frame_mask(trial.n_frames) if bad else np.zeros(trial.n_frames, bool)
+            if bad and not labels.any():
+                labels[:] = True
+            saved["test"].append({"trial": trial.name, "failed": bad, "labels": labels.astype(int).tolist(),
+                                  "scores": {d.instance_name: _scores_json(d.trial_scores(trial)) for d in detectors}})
+    saved["heldout_nominal_trials"] = args.heldout_nominal
+    saved["calibrate_s"] = {k: round(v, 2) for k, v in seconds.items()}
+    saved["calibrate_s"]["features_warm"] = True  # the calibration trials were scored once before timing
+    saved["calibrate_s"]["trial_over_frame"] = round(seconds[modes[1]] / max(seconds["frame"], 1e-9), 2) \
+        if len(modes) > 1 else None
+    (out / name).mkdir(parents=True, exist_ok=True)
+    (out / name / SCORES_FILE).write_text(json.dumps(saved))
+    return saved
+
+
+def evaluate_task(saved: dict, methods: list[str]) -> dict:
+    """Every metric of one task from its saved scores: per detector and fused, each mode and fusion method."""
+    task, detectors = detectors_for(load_task(saved["task"]), [*saved["base"], *saved["extra"]]
+                                    if saved["extra"] else None)
+    window, modes, targets = saved["window_s"], saved["modes"], saved["targets"]
+    cals = {m: {k: Calibration.from_json(v) if v else None for k, v in saved["calibrations"][m].items()}
+            for m in modes}
+    kept = {k: [_scores_back(s) for s in v] for k, v in saved["calibration_scores"].items()}
+    fixed = {k: {int(s["trial_id"]): _scores_back(s) for s in v} for k, v in saved["nominal_scores"].items()}
+    scores = [{k: _scores_back(v) for k, v in row["scores"].items()} for row in saved["test"]]
+    failed = [bool(row["failed"]) for row in saved["test"]]
+    label_all = np.concatenate([np.asarray(row["labels"], dtype=bool) for row in saved["test"]])
+    result: dict = {"detectors": {k: dict(v) for k, v in saved["detectors"].items()}, "fused": {},
+                    "window_s": window, "nominal_train": saved["nominal_train"],
+                    "calibration_trials": saved["calibration_trials"], "test_trials": len(scores),
+                    "heldout_nominal_trials": saved["heldout_nominal_trials"], "calibrate_s": saved["calibrate_s"],
+                    "modes": modes, "methods": methods}
     for d in detectors:
+        d.calibration_scores = kept.get(d.instance_name, [])
         entry = result["detectors"][d.instance_name]
         for mode in modes:
             flags = [alarms(row[d.instance_name], cals[mode][d.instance_name], d.per_action_thresholds, window)
@@ -153,36 +205,52 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict:
             entry[mode] = rates(flags, failed)
         raw = np.concatenate([row[d.instance_name].values for row in scores])
         entry["frame_auc_roc"] = round(auc_roc(label_all, np.nan_to_num(raw, nan=-np.inf)), 4)
-    seen: set[int] = set()
-    nominal = [t for t in [*data.nominal_train, *data.calibration] if not (id(t) in seen or seen.add(id(t)))]
-    sets = {"default": base}
-    for r in extra:
-        sets[f"default+{r}"] = [*base, r]
-    if len(extra) > 1:
-        sets["default+all residuals"] = [*base, *extra]
+    sets = {"default": saved["base"]}
+    for r in saved["extra"]:
+        sets[f"default+{r}"] = [*saved["base"], r]
+    if len(saved["extra"]) > 1:
+        sets["default+all residuals"] = [*saved["base"], *saved["extra"]]
     by_name = {d.instance_name: d for d in detectors}
     for label, names in sets.items():
         chosen = [by_name[n] for n in names]
         entry: dict = {"detectors": names}
-        for mode, target in zip(modes, [None, *args.target_trial_fpr]):
-            for d in chosen:
-                d.calibration = copy.deepcopy(cals[mode][d.instance_name])
-            if target is not None and len(chosen) > 1:
-                entry[f"fused_calibration {mode}"] = calibrate_fusion(task, chosen, nominal, target, window)
-            flags, fused = [], []
-            for row in scores:
-                flag, values = fused_alarm(row, chosen, window)
-                flags.append(flag)
-                fused.append(values)
-            entry[mode] = rates(flags, failed)
-            entry[mode]["frame_auc_roc"] = round(auc_roc(label_all, np.nan_to_num(np.concatenate(fused),
-                                                                                   nan=-np.inf)), 4)
+        for mode, target in zip(modes, targets):
+            for method in ([None] if target is None or len(chosen) < 2 else methods):
+                key = mode if method is None else f"{mode} {method}"
+                for d in chosen:
+                    d.calibration = copy.deepcopy(cals[mode][d.instance_name])
+                if method is not None:
+                    entry[f"fused_calibration {key}"] = calibrate_fusion(
+                        task, chosen, [], target, window, method=method,
+                        scores=saved_fused_scores(chosen, kept, fixed))
+                flags, fused = [], []
+                for row in scores:
+                    flag, values = fused_alarm(row, chosen, window)
+                    flags.append(flag)
+                    fused.append(values)
+                entry[key] = rates(flags, failed)
+                entry[key]["frame_auc_roc"] = round(auc_roc(label_all, np.nan_to_num(np.concatenate(fused),
+                                                                                      nan=-np.inf)), 4)
         result["fused"][label] = entry
-    result["calibrate_s"] = {k: round(v, 2) for k, v in seconds.items()}
-    result["calibrate_s"]["features_warm"] = True  # the calibration trials were scored once before timing
-    result["calibrate_s"]["trial_over_frame"] = round(seconds[modes[1]] / max(seconds["frame"], 1e-9), 2)
-    result["modes"] = modes
     return result
+
+
+def saved_fused_scores(chosen, kept: dict, fixed: dict) -> FusedScores:
+    """What :func:`taskmon.pipeline.calibration.fused_scores` would replay, from the saved scores."""
+    movable = [d for d in chosen if kept.get(d.instance_name)]
+    keys = [s.trial_id for s in kept[movable[0].instance_name]] if movable else \
+        list(next(iter(fixed.values()), {}))
+    for d in movable[1:]:
+        have = {s.trial_id for s in kept[d.instance_name]}
+        keys = [k for k in keys if k in have]
+    by_key = {d.instance_name: {s.trial_id: s for s in kept[d.instance_name]} for d in movable}
+    out = FusedScores()
+    for key in keys:
+        row = {d.instance_name: (by_key.get(d.instance_name) or fixed.get(d.instance_name, {})).get(key)
+               for d in chosen}
+        if all(v is not None for v in row.values()) and len({len(v.values) for v in row.values()}) == 1:
+            out.trials.append(row)
+    return out
 
 
 def table(results: dict) -> list[str]:
@@ -197,7 +265,7 @@ def table(results: dict) -> list[str]:
                 lines.append(f"| {task} | {name} | {mode} | {cell(entry[mode])} | {entry[mode]['recall']} | "
                              f"({entry['frame_auc_roc']}) |")
         for name, entry in res["fused"].items():
-            for mode in res["modes"]:
+            for mode in [k for k in entry if k in res["modes"] or k.split(" ")[0] in res["modes"]]:
                 r = entry[mode]
                 lines.append(f"| {task} | fused {name} | {mode} | {cell(r)} | {r['recall']} | {r['frame_auc_roc']} |")
         c = res["calibrate_s"]
@@ -224,6 +292,12 @@ def main() -> int:
                         help="one or more trial-level targets (each calibrated in the same run)")
     parser.add_argument("--residuals", action="store_true", help="also measure the thesis residuals")
     parser.add_argument("--residual-names", nargs="*", default=list(RESIDUALS))
+    parser.add_argument("--fusion-methods", nargs="+", default=list(FUSION_METHODS), choices=FUSION_METHODS,
+                        help="how the fused alarm of several detectors is calibrated, each in the same run "
+                             "(taskmon.pipeline.calibration.calibrate_fusion; common: the old common factor)")
+    parser.add_argument("--from-scores", action="store_true",
+                        help="no simulation or fit: recompute every metric from OUT/TASK/scores.json of an "
+                             "earlier run (seconds; e.g. after a change to the fused calibration)")
     parser.add_argument("--quick", action="store_true",
                         help="bookshelf_place only, 48 trials at 96x72 (a few minutes on two cores)")
     args = parser.parse_args()
@@ -235,8 +309,13 @@ def main() -> int:
     results: dict = {}
     for name in args.tasks:
         start = time.perf_counter()
-        results[name] = run_task(name, args, args.out)
+        scores_file = args.out / name / SCORES_FILE
+        if args.from_scores and not scores_file.exists():
+            sys.exit(f"{scores_file}: no saved scores (run without --from-scores first)")
+        saved = json.loads(scores_file.read_text()) if args.from_scores else score_task(name, args, args.out)
+        results[name] = evaluate_task(saved, args.fusion_methods)
         results[name]["seconds"] = round(time.perf_counter() - start, 1)
+        results[name]["from_scores"] = bool(args.from_scores)
         path = args.out / "calibration.json"
         earlier = json.loads(path.read_text()) if path.exists() else {}
         runs = {**earlier.get("results", {}), **results}  # tasks measured by earlier calls into the same OUT stay

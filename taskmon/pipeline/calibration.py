@@ -42,6 +42,11 @@ from taskmon.trial.trial import Trial
 
 log = logging.getLogger(__name__)
 
+#: How :func:`calibrate_fusion` sets the thresholds of several adjustable detectors: ``tail`` (a log-normal
+#: tail per detector and a Gaussian copula between them, so that the union meets the target on new trials)
+#: or ``common`` (one common factor on the fused score of the calibration trials).
+FUSION_METHODS = ("tail", "common")
+
 
 @dataclass
 class FusedScores:
@@ -111,7 +116,8 @@ def _fuse_frames(normalised: dict[str, np.ndarray], config: FusionConfig, n: int
 
 
 def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Sequence[Trial],
-                     target_trial_fpr: float, window_s: float) -> dict[str, Any]:
+                     target_trial_fpr: float, window_s: float, *, method: str = "tail",
+                     scores: FusedScores | None = None) -> dict[str, Any]:
     """Scale the adjustable detectors' thresholds so the fused alarm meets ``target_trial_fpr``; the summary.
 
     Returns what models.json's ``fit.fusion`` records: the level, how many
@@ -130,7 +136,8 @@ def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Seq
         summary["note"] = "no detector with thresholds set from nominal scores; nothing to scale"
         return summary
     config = FusionConfig.from_task(task, detectors)
-    scores = fused_scores(detectors, trials)
+    if scores is None:
+        scores = fused_scores(detectors, trials)
     n = len(scores.trials)
     fixed_alarmed = [bool(np.any(v >= 1.0)) for v in scores.fused(detectors, config, fixed_names)] \
         if fixed_names else [False] * n
