@@ -407,3 +407,82 @@ class DetectorScore:
 
     def __post_init__(self) -> None:
         self.details = ScoreDetails.from_mapping(self.details)  # a plugin's plain dict becomes typed
+
+
+@dataclass
+class TailFit:
+    """A log-normal model of one detector's nominal trial maxima (the right tail is what matters).
+
+    ``mu`` and ``sigma`` are the mean and standard deviation of the log
+    maxima; ``censored`` counts the trials whose maximum was at or below 0
+    (or quiet for the whole window), which sit below every positive one and
+    enter the fit by their rank only (regression on order statistics).
+    """
+
+    mu: float
+    sigma: float
+    trials: int  # maxima it rests on, censored included
+    censored: int = 0
+    largest: float = float("nan")  # the largest maximum, on the scale the fit was made on
+
+    def level(self, tail_p: float) -> float:
+        """The maximum a new nominal trial exceeds with probability ``tail_p``: the predictive quantile.
+
+        With mean and spread estimated from n log maxima, a new log maximum
+        minus the mean, over ``sigma * sqrt(1 + 1/n)``, is Student-t with
+        n - 1 degrees of freedom when the maxima are log-normal; so this
+        level is exceeded with probability ``tail_p`` on average over fits,
+        not only for the fitted parameters (which would understate the tail
+        with few trials).
+        """
+        from scipy.stats import t as student
+
+        n = max(self.trials, 2)
+        q = float(student.ppf(1.0 - float(tail_p), df=n - 1))
+        return float(math.exp(self.mu + q * self.sigma * math.sqrt(1.0 + 1.0 / n)))
+
+    def tail_p(self, value: float) -> float:
+        """Predictive probability that a new nominal trial's maximum reaches ``value`` (the inverse of level)."""
+        from scipy.stats import t as student
+
+        if not value > 0:
+            return 1.0
+        n = max(self.trials, 2)
+        return float(student.sf((math.log(value) - self.mu) / (self.sigma * math.sqrt(1.0 + 1.0 / n)), df=n - 1))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"mu": round(self.mu, 6), "sigma": round(self.sigma, 6), "trials": self.trials,
+                "censored": self.censored}
+
+
+#: Fewest positive trial maxima a log-normal tail is fitted to (fewer: no tail model for that detector).
+MIN_TAIL_POSITIVE = 3
+
+
+def lognormal_tail(maxima: np.ndarray) -> TailFit | None:
+    """Fit :class:`TailFit` to nominal trial maxima; None when fewer than 3 are above 0.
+
+    NaN (no opinion) is left out; a maximum at or below 0, or -inf (a trial
+    too short for the window), is left-censored. Without censoring the fit
+    is the sample mean and standard deviation of the log maxima; with it, a
+    least-squares line of the positive log maxima against the normal scores
+    of their ranks among all (Blom plotting positions), whose intercept and
+    slope are the mean and spread.
+    """
+    values = np.asarray(maxima, dtype=np.float64)
+    values = values[~np.isnan(values)]
+    positive = np.sort(values[values > 0])
+    n, censored = len(values), int(np.sum(~(values > 0)))
+    if len(positive) < MIN_TAIL_POSITIVE:
+        return None
+    logs = np.log(positive)
+    if censored == 0:
+        mu, sigma = float(logs.mean()), float(logs.std(ddof=1))
+    else:
+        from statistics import NormalDist
+
+        ranks = np.arange(censored + 1, n + 1, dtype=np.float64)
+        scores = np.array([NormalDist().inv_cdf(p) for p in (ranks - 0.375) / (n + 0.25)])
+        sigma, mu = (float(v) for v in np.polyfit(scores, logs, 1))
+    sigma = max(sigma, 1e-3 * max(abs(mu), 1.0), 1e-6)  # identical maxima: a tiny spread, not none
+    return TailFit(mu=mu, sigma=sigma, trials=n, censored=censored, largest=float(positive[-1]))

@@ -31,11 +31,14 @@ from taskmon.common import FusionStrategy
 from taskmon.detectors.contract import Detector, TrialScores, resolve_trial_level
 from taskmon.detectors.score import (
     DEFAULT_TARGET_FPR,
+    TailFit,
     allowed_alarms,
     fpr_upper_bound,
+    lognormal_tail,
     needed_trials,
     windowed_max,
 )
+from taskmon.errors import ConfigError
 from taskmon.monitor.fusion import FusionConfig, fuse
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
@@ -46,6 +49,15 @@ log = logging.getLogger(__name__)
 #: tail per detector and a Gaussian copula between them, so that the union meets the target on new trials)
 #: or ``common`` (one common factor on the fused score of the calibration trials).
 FUSION_METHODS = ("tail", "common")
+
+#: Calibration alarms the fused target must allow (``floor(target * (n + 1)) - 1``) before the ``tail`` method
+#: gives way to the measured common factor: with 5 or more the empirical quantile of the fused maxima is
+#: itself a fair estimate (100 trials at 5 %, 500 at 1 %).
+EMPIRICAL_ALARMS = 5
+#: Below this many nominal trials the ``tail`` method's extrapolation is said to rest on few trials (a warning).
+MIN_TAIL_TRIALS = 20
+#: Draws of the Gaussian copula that solve for the union's level (fixed seed: the fit is reproducible).
+COPULA_DRAWS = 200_000
 
 
 @dataclass
@@ -130,6 +142,8 @@ def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Seq
                               "override is not a common scale); each detector keeps its own threshold")
         log.warning(summary["warning"])
         return summary
+    if method not in FUSION_METHODS:
+        raise ConfigError(f"fused calibration: method must be one of {', '.join(FUSION_METHODS)}, got {method!r}")
     movable = [d for d in detectors if adjustable(d)]
     fixed_names = [d.instance_name for d in detectors if not adjustable(d)]
     if not movable:
@@ -143,6 +157,13 @@ def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Seq
         if fixed_names else [False] * n
     fixed = int(sum(fixed_alarmed))
     allowed, resolved = allowed_alarms(target_trial_fpr, n)
+    if method == "tail" and len(movable) > 1 and max(allowed - fixed, 0) < EMPIRICAL_ALARMS and n:
+        summary.update(_union_tail(detectors, movable, fixed_names, scores, config, fixed_alarmed,
+                                   target_trial_fpr, window_s))
+        if "warning" in summary:
+            log.warning(summary["warning"])
+        return summary
+    summary["method"] = "common"
     segments = [next(iter(row.values())) for row in scores.trials]
     maxima = np.array([windowed_max(s.times, v, s.action_ids, window_s)
                        for s, v, f in zip(segments, scores.fused(detectors, config, [d.instance_name for d in movable]),
@@ -179,6 +200,131 @@ def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Seq
     if "warning" in summary:
         log.warning(summary["warning"])
     return summary
+
+
+def _union_tail(detectors: Sequence[Detector], movable: Sequence[Detector], fixed_names: Sequence[str],
+                scores: FusedScores, config: FusionConfig, fixed_alarmed: Sequence[bool], target_trial_fpr: float,
+                window_s: float) -> dict[str, Any]:
+    """The ``tail`` method of :func:`calibrate_fusion`: each adjustable detector's threshold where the union meets
+    the target on new trials; what ``fit.fusion`` records.
+
+    1. Each detector's windowed trial maxima on its own scale (:func:`windowed_max`), and a log-normal fit to
+       them (:func:`taskmon.detectors.score.lognormal_tail`).
+    2. How the detectors' maxima go together: rank correlations between them, each replaced by its one-sided
+       95 % lower bound (Fisher z) and floored at 0, as an overstated correlation would put the thresholds
+       too low; a Gaussian copula with that matrix.
+    3. The budget of the learned detectors is the target less the share of calibration trials the fixed
+       detectors alarm on; one normal level ``z`` has ``P(max_j Z_j > z) = budget`` under the copula
+       (:data:`COPULA_DRAWS` draws, fixed seed), and each detector's threshold is its predictive log-normal
+       quantile at the marginal tail probability ``1 - Phi(z)`` (between budget / k, independent detectors,
+       and the budget itself, identical ones).
+    4. A floor: no more calibration trials may alarm fused than the target allows (a common factor >= 1).
+    """
+    from scipy.stats import norm, rankdata
+
+    n = len(scores.trials)
+    fixed = int(sum(fixed_alarmed))
+    allowed, resolved = allowed_alarms(target_trial_fpr, n)
+    budget = target_trial_fpr - fixed / n
+    out: dict[str, Any] = {
+        "method": "tail", "trials": n, "allowed_alarms": allowed, "resolved": resolved, "fixed_alarmed": fixed,
+        "tail_model": "log-normal of each detector's windowed trial maxima, predictive quantile (Student t, "
+                      "n - 1 df); Gaussian copula between detectors (rank correlations, 95 % lower bounds, >= 0)",
+        "min_tail_trials": MIN_TAIL_TRIALS, "scaled": [d.instance_name for d in movable], "fixed": list(fixed_names)}
+    warnings: list[str] = []
+    if budget < 0.1 * target_trial_fpr:
+        warnings.append(f"fused alarm: detectors with fixed thresholds ({', '.join(fixed_names)}) alone flag {fixed} "
+                        f"of {n} nominal calibration trials, about the whole target {target_trial_fpr:g}; the "
+                        f"learned detectors are held to a tenth of it")
+        budget = 0.1 * target_trial_fpr
+    maxima = {d.instance_name: np.array([windowed_max(row[d.instance_name].times,
+                                                      row[d.instance_name].normalised(d.calibration,  # type: ignore[arg-type]
+                                                                                      d.per_action_thresholds),
+                                                      row[d.instance_name].action_ids, window_s)
+                                         for row in scores.trials]) for d in movable}
+    fits: dict[str, TailFit] = {}
+    for d in movable:
+        fit = lognormal_tail(maxima[d.instance_name])
+        if fit is not None:
+            fits[d.instance_name] = fit
+    untailed = [d.instance_name for d in movable if d.instance_name not in fits]
+    if untailed:
+        out["untailed"] = untailed
+        out["note"] = (f"{', '.join(untailed)}: fewer than 3 nominal calibration trials reach a positive level, so no "
+                       f"tail is fitted; their own trial-level thresholds stay")
+    names = list(fits)
+    k = len(names)
+    out["learned_budget"] = round(budget, 6)
+    if k:
+        ranks = []
+        for name in names:  # normal scores of the ranks (NaN: no opinion, left out; -inf ties at the bottom)
+            v = maxima[name]
+            z = np.full(n, np.nan)
+            finite = ~np.isnan(v)
+            m = int(finite.sum())
+            z[finite] = norm.ppf((rankdata(v[finite]) - 0.375) / (m + 0.25))
+            ranks.append(z)
+        corr = np.eye(k)
+        for a in range(k):
+            for b in range(a + 1, k):
+                both = ~np.isnan(ranks[a]) & ~np.isnan(ranks[b])
+                m = int(both.sum())
+                r = float(np.corrcoef(ranks[a][both], ranks[b][both])[0, 1]) if m > 3 else 0.0
+                r = 0.0 if not math.isfinite(r) else r
+                low = math.tanh(math.atanh(min(max(r, -0.999), 0.999)) - 1.6449 / math.sqrt(m - 3)) if m > 3 else 0.0
+                corr[a, b] = corr[b, a] = max(low, 0.0)
+        values, vectors = np.linalg.eigh(corr)  # the lower bounds need not make a correlation matrix: mend it
+        corr = vectors @ np.diag(np.clip(values, 1e-6, None)) @ vectors.T
+        corr = corr / np.sqrt(np.outer(np.diag(corr), np.diag(corr)))
+        if k == 1:
+            z_level = float(norm.isf(budget))
+        else:
+            draws = np.random.default_rng(0).standard_normal((COPULA_DRAWS, k)) @ np.linalg.cholesky(corr).T
+            z_level = float(np.quantile(draws.max(axis=1), 1.0 - budget))
+        marginal = float(norm.sf(z_level))
+        out.update({"copula_z": round(z_level, 4), "marginal_tail_p": round(marginal, 6),
+                    "extrapolated": marginal < 1.0 / (n + 1),
+                    "correlation": {"detectors": names, "lower_95": np.round(corr, 3).tolist()}})
+        per: dict[str, Any] = {}
+        for d in movable:
+            if d.instance_name not in fits:
+                continue
+            fit = fits[d.instance_name]
+            level = fit.level(marginal)
+            largest_p = fit.tail_p(fit.largest)
+            per[d.instance_name] = {**fit.to_json(), "level": round(level, 6), "largest_tail_p": round(largest_p, 6)}
+            d.calibration = d.calibration.scaled(level)  # type: ignore[union-attr]
+            d.calibration.fused_level = round(d.calibration.fused_level * level, 6)
+            if largest_p < 0.05 / n:
+                warnings.append(f"fused alarm: {d.instance_name}'s largest nominal trial maximum lies further out than "
+                                f"a log-normal tail fitted to {n} trials puts it (tail probability {largest_p:.2g}); "
+                                f"its false alarms on new trials may exceed the model's")
+        out["detectors"] = per
+    # the floor: on the calibration trials themselves the fused alarm may not exceed what the target allows
+    fused = [windowed_max(row[movable[0].instance_name].times, v, row[movable[0].instance_name].action_ids, window_s)
+             for row, v, f in zip(scores.trials, scores.fused(detectors, config, [d.instance_name for d in movable]),
+                                  fixed_alarmed) if not f]
+    ordered = sorted((v for v in fused if not math.isnan(v)), reverse=True)
+    room = max(allowed - fixed, 0)
+    floor = 1.0
+    if room < len(ordered) and ordered[room] >= 1.0:
+        floor = ordered[room] * (1 + 1e-6) + 1e-9
+        for d in movable:
+            d.calibration = d.calibration.scaled(floor)  # type: ignore[union-attr]
+            d.calibration.fused_level = round(d.calibration.fused_level * floor, 6)
+    alarmed = int(sum(v >= 1.0 for v in (x / floor for x in ordered))) + fixed
+    out.update({"floor_level": round(floor, 6), "alarmed": alarmed,
+                "fpr_upper_95": round(fpr_upper_bound(alarmed, n), 4),
+                "levels": {d.instance_name: d.calibration.fused_level for d in movable  # type: ignore[union-attr]
+                           if d.calibration is not None}})
+    if n < MIN_TAIL_TRIALS:
+        warnings.append(f"fused alarm: the thresholds of {', '.join(names)} extrapolate a log-normal tail of their trial "
+                        f"maxima fitted to {n} nominal calibration trials (fewer than {MIN_TAIL_TRIALS}), so the "
+                        f"target {target_trial_fpr:g} rests on the model more than on the trials; give more nominal "
+                        f"trials")
+    if warnings:
+        out["warning"] = "; ".join(warnings)
+    return out
 
 
 def learn_min_duration(task: TaskModel, detectors: Sequence[Detector], trials: Sequence[Trial],
