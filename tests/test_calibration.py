@@ -173,14 +173,21 @@ def test_fused_calibration_warns_when_every_detector_rests_on_its_largest_calibr
         d.fit(train)
         d.calibrate(calibration, target_trial_fpr=0.05)
         assert d.calibration.trial.resolved and d.calibration.trial.allowed_alarms == 0
-    summary = calibrate_fusion(task, detectors, calibration, 0.05, 0.0)
+    summary = calibrate_fusion(task, detectors, calibration, 0.05, 0.0, method="common")
     assert summary["allowed_alarms"] == 0 and summary["level"] == pytest.approx(1.0, abs=0.05)
     assert "cannot show how their false alarms add up" in summary["warning"]
     assert "give 39 or more nominal calibration trials" in summary["warning"]
-    many = nominal(100, 150)  # 6 alarms allowed: the fused level is measured, no such warning
+    for d in detectors:  # the default (tail) method moves each above its own largest maximum: the union's share
+        d.calibrate(calibration, target_trial_fpr=0.05)
+    tail = calibrate_fusion(task, detectors, calibration, 0.05, 0.0)
+    assert tail["method"] == "tail" and "cannot show" not in tail.get("warning", "")
+    levels = tail["levels"].values()  # none below its own largest maximum (the floor), some above it
+    assert min(levels) >= 1.0 - 1e-5 and max(levels) > 1.0 and tail["alarmed"] == 0
+    many = nominal(100, 150)  # 6 alarms allowed: the fused level is measured (common factor), no such warning
     for d in detectors:
         d.calibrate(many, target_trial_fpr=0.05)
-    assert "warning" not in calibrate_fusion(task, detectors, many, 0.05, 0.0)
+    measured = calibrate_fusion(task, detectors, many, 0.05, 0.0)
+    assert measured["method"] == "common" and "warning" not in measured
 
 
 # -- through taskmon fit: the YAML and --target-trial-fpr, a learned persistence window ---------------------------

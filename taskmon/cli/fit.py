@@ -90,6 +90,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"  fused alarm: thresholds of {', '.join(fusion['scaled'])} scaled by {fusion['level']:.3g} so "
               f"{fusion['alarmed']} of {fusion['trials']} nominal trials alarm (target {fusion['target_trial_fpr']:g}, "
               f"95% upper bound {fusion['fpr_upper_95']:.2g})")
+    elif fusion.get("method") == "tail":
+        print(f"  fused alarm (tail): {len(fusion.get('levels', {}))} learned detectors' thresholds set so their union "
+              f"meets the target {fusion['target_trial_fpr']:g} (each at tail probability "
+              f"{fusion.get('marginal_tail_p', float('nan')):.2g} of a log-normal fitted to {fusion['trials']} nominal "
+              f"trials); {fusion['alarmed']} of {fusion['trials']} alarm")
     if "min_duration_s" in fusion:
         learned = fusion["min_duration_s"]
         print(f"  fusion.min_duration_s learned: {learned['min_duration_s']:.3f} s (longest nominal alarm "
