@@ -201,3 +201,21 @@ def test_cli_fit_of_several_learned_detectors_records_the_union_and_keeps_held_o
     flagged = sum(monitor_trial(task, models.detectors, t).verdict != "nominal" for t in held_out)
     assert flagged <= 6  # target 5 % of 60: 3; the four detectors' own thresholds alone flag far more
     assert monitor_trial(task, models.detectors, toy_trial("drop", seed=7, drop_at=45)).verdict == "drop"
+
+
+def test_one_learned_detector_with_rules_is_calibrated_as_before() -> None:
+    # the bundled defaults (expectations + motion_expectation): one adjustable detector, so the tail method leaves
+    # the measured common factor in charge and the thresholds are those of the common method, bit for bit
+    task = toy_task(detectors=[{"type": "toy_weight", "name": "d0"}])
+    rng = np.random.default_rng(4)
+    maxima = synthetic(rng, 34, 0.0, sigmas=(0.4,))
+    results = {}
+    for method in ("common", "tail"):
+        (learned,) = calibrated(task, maxima, 0.05)
+        rule = WeightDetector(task, instance_name="rule")
+        rule.calibration = Calibration(Threshold(1.0, 1.0))
+        flags = [TrialScores(types.SimpleNamespace(name=f"t{i}"), [0.0], [0], [0.0]) for i in range(34)]
+        rows = [{"rule": flags[i], "d0": learned.calibration_scores[i]} for i in range(34)]
+        summary = calibrate_fusion(task, [rule, learned], [], 0.05, 0.0, method=method, scores=FusedScores(rows))
+        results[method] = (summary, learned.calibration.to_json())
+    assert results["tail"] == results["common"] and results["tail"][0]["method"] == "common"
