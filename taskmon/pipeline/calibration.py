@@ -3,11 +3,23 @@
 Each detector calibrates itself (:meth:`taskmon.detectors.contract.Detector.calibrate`,
 frame or trial mode). When several detectors are fused, a nominal trial
 alarms when *any* of them does, so per-detector trial targets add up. After
-every detector is calibrated, :func:`calibrate_fusion` replays the fusion on
+every detector is calibrated, :func:`calibrate_fusion` moves the thresholds
+of every detector the base class calibrated (the learned ones) so that the
+fused alarm (with its persistence window) meets ``target_trial_fpr``, on
 the nominal trials the detectors calibrated on (their out-of-fold scores
-where they have them) and scales the thresholds of every detector the base
-class calibrated by one common factor, so that the fused alarm (with its
-persistence window) reaches at most ``target_trial_fpr`` of those trials.
+where they have them):
+
+- ``common``: one common factor on every learned threshold, the level at
+  which at most the target's share of those trials alarm fused. Used with
+  one learned detector, and when the target allows :data:`EMPIRICAL_ALARMS`
+  or more calibration alarms (the order statistic is then a fair estimate).
+- ``tail`` (several learned detectors, fewer allowed alarms, e.g. 1 % or 5 %
+  with 15-60 trials, where each detector sits just above its own largest
+  maximum and the fused alarm is quiet on the calibration trials by
+  construction): a log-normal tail per detector's trial maxima, a Gaussian
+  copula between them, and each threshold at the predictive quantile that
+  makes the union's rate the target on new trials (:func:`_union_tail`).
+
 Detectors with fixed thresholds (rule-based: expectations, the predicate
 chain, or their own trial calibration: the HMM, the video classifier) are
 not moved; the trials they alarm on use up the target first.
