@@ -32,6 +32,17 @@ mode, so the two modes are compared on the same footing).
     python benchmarks/calibration.py --out runs/calibration        # every simulated task, 1 % target
     python benchmarks/calibration.py --residuals --tasks bookshelf_place
     python benchmarks/calibration.py --trials 60 --heldout-nominal 100 --seed 5200 --target-trial-fpr 0.05
+    python benchmarks/calibration.py --tasks tabletop_bin_place --trials 40 --heldout-nominal 60 --seed 7301 \
+        --target-trial-fpr 0.05 0.01 --residuals --residual-names camera_residual body_residual --out runs/c
+    python benchmarks/calibration.py --tasks tabletop_bin_place --out runs/c --from-scores \
+        --target-trial-fpr 0.05 0.01                                # the metrics again, in seconds
+
+With several learned detectors fused, every trial target is calibrated with
+each of ``--fusion-methods`` (default both: ``tail``, what ``taskmon fit``
+does, and ``common``, the single common factor it did before), on the same
+scores, so before and after are compared in one run. Every raw score the
+metrics come from is kept in OUT/TASK/scores.json; ``--from-scores``
+recomputes the metrics from it without simulating, fitting or scoring.
 
 Results land in OUT/calibration.json; a table is printed.
 """
