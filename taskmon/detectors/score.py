@@ -486,3 +486,39 @@ def lognormal_tail(maxima: np.ndarray) -> TailFit | None:
         sigma, mu = (float(v) for v in np.polyfit(scores, logs, 1))
     sigma = max(sigma, 1e-3 * max(abs(mu), 1.0), 1e-6)  # identical maxima: a tiny spread, not none
     return TailFit(mu=mu, sigma=sigma, trials=n, censored=censored, largest=float(positive[-1]))
+
+
+def gumbel_pivot(n: int, tail_p: float, draws: int = 100_000, seed: int = 0) -> float:
+    """The (1 - tail_p) quantile of (X_new - mean) / sd for n + 1 independent Gumbel draws (mean, sd of the n).
+
+    The Gumbel is a location-scale family, so this pivot's distribution does
+    not depend on the parameters: ``mean + sd * gumbel_pivot(n, p)`` of n
+    Gumbel maxima is exceeded by a new one with probability p on average over
+    fits (the predictive quantile, as Student's t is for the normal).
+    Monte Carlo with a fixed seed, in blocks (at most 20 M draws in all).
+    """
+    n = max(int(n), 2)
+    draws = int(min(draws, max(20_000_000 // (n + 1), 20_000)))
+    rng = np.random.default_rng(seed)
+    pivots = []
+    for start in range(0, draws, 10_000):
+        sample = rng.gumbel(size=(min(10_000, draws - start), n + 1))
+        past = sample[:, :n]
+        pivots.append((sample[:, n] - past.mean(axis=1)) / past.std(axis=1, ddof=1))
+    return float(np.quantile(np.concatenate(pivots), 1.0 - float(tail_p)))
+
+
+def gumbel_level(maxima: np.ndarray, tail_p: float) -> float | None:
+    """The predictive (1 - tail_p) level of a Gumbel fitted to nominal trial maxima on their own scale.
+
+    A trial quiet for the whole window (-inf) counts at the lowest finite
+    maximum; NaN is left out. None with fewer than 3 finite maxima.
+    """
+    values = np.asarray(maxima, dtype=np.float64)
+    values = values[~np.isnan(values)]
+    finite = values[np.isfinite(values)]
+    if len(finite) < MIN_TAIL_POSITIVE:
+        return None
+    values = np.where(np.isfinite(values), values, finite.min())
+    spread = max(float(values.std(ddof=1)), 1e-6)
+    return float(values.mean() + spread * gumbel_pivot(len(values), tail_p))

@@ -46,6 +46,7 @@ from taskmon.detectors.score import (
     TailFit,
     allowed_alarms,
     fpr_upper_bound,
+    gumbel_level,
     lognormal_tail,
     needed_trials,
     windowed_max,
@@ -220,17 +221,20 @@ def _union_tail(detectors: Sequence[Detector], movable: Sequence[Detector], fixe
     """The ``tail`` method of :func:`calibrate_fusion`: each adjustable detector's threshold where the union meets
     the target on new trials; what ``fit.fusion`` records.
 
-    1. Each detector's windowed trial maxima on its own scale (:func:`windowed_max`), and a log-normal fit to
-       them (:func:`taskmon.detectors.score.lognormal_tail`).
+    1. Each detector's windowed trial maxima on its own scale (:func:`windowed_max`), and two tail models of
+       them: a log-normal (:func:`taskmon.detectors.score.lognormal_tail`) and a Gumbel on the maxima
+       themselves (:func:`~taskmon.detectors.score.gumbel_level`), the classical law of maxima of light-tailed
+       scores, whose log is still right-skewed where a log-normal would understate the tail.
     2. How the detectors' maxima go together: rank correlations between them, each replaced by its one-sided
        95 % lower bound (Fisher z) and floored at 0, as an overstated correlation would put the thresholds
        too low; a Gaussian copula with that matrix.
     3. The budget of the learned detectors is the target less the share of calibration trials the fixed
        detectors alarm on; one normal level ``z`` has ``P(max_j Z_j > z) = budget`` under the copula
-       (:data:`COPULA_DRAWS` draws, fixed seed), and each detector's threshold is its predictive log-normal
-       quantile at the marginal tail probability ``1 - Phi(z)`` (between budget / k, independent detectors,
+       (:data:`COPULA_DRAWS` draws, fixed seed), and each detector's threshold is the higher of its two
+       predictive quantiles at the marginal tail probability ``1 - Phi(z)`` (between budget / k, independent detectors,
        and the budget itself, identical ones).
-    4. A floor: no more calibration trials may alarm fused than the target allows (a common factor >= 1).
+    4. Floors: no detector below its own allowed order statistic of the calibration maxima, and no more
+       calibration trials alarming fused than the target allows (a common factor >= 1).
     """
     from scipy.stats import norm, rankdata
 
@@ -240,8 +244,9 @@ def _union_tail(detectors: Sequence[Detector], movable: Sequence[Detector], fixe
     budget = target_trial_fpr - fixed / n
     out: dict[str, Any] = {
         "method": "tail", "trials": n, "allowed_alarms": allowed, "resolved": resolved, "fixed_alarmed": fixed,
-        "tail_model": "log-normal of each detector's windowed trial maxima, predictive quantile (Student t, "
-                      "n - 1 df); Gaussian copula between detectors (rank correlations, 95 % lower bounds, >= 0)",
+        "tail_model": "per detector the higher of two predictive quantiles of its windowed trial maxima, a "
+                      "log-normal (Student t, n - 1 df) and a Gumbel (its location-scale pivot); Gaussian copula "
+                      "between detectors (rank correlations, 95 % lower bounds, >= 0)",
         "min_tail_trials": MIN_TAIL_TRIALS, "scaled": [d.instance_name for d in movable], "fixed": list(fixed_names)}
     warnings: list[str] = []
     if budget < 0.1 * target_trial_fpr:
@@ -266,6 +271,7 @@ def _union_tail(detectors: Sequence[Detector], movable: Sequence[Detector], fixe
                        f"tail is fitted; their own trial-level thresholds stay")
     names = list(fits)
     k = len(names)
+    room = max(allowed - fixed, 0)  # calibration trials the learned detectors may still alarm on
     out["learned_budget"] = round(budget, 6)
     if k:
         ranks = []
@@ -302,9 +308,19 @@ def _union_tail(detectors: Sequence[Detector], movable: Sequence[Detector], fixe
             if d.instance_name not in fits:
                 continue
             fit = fits[d.instance_name]
-            level = fit.level(marginal)
+            lognormal = fit.level(marginal)
+            gumbel = gumbel_level(maxima[d.instance_name], marginal)
+            level = max(lognormal, gumbel if gumbel is not None else lognormal)
+            own = np.sort(maxima[d.instance_name][np.isfinite(maxima[d.instance_name])])[::-1]
+            floored = room < len(own) and level <= own[room]
+            if floored:  # never below its own allowed order statistic: the calibration trials show that much
+                level = float(own[room]) * (1 + 1e-6) + 1e-9
             largest_p = fit.tail_p(fit.largest)
-            per[d.instance_name] = {**fit.to_json(), "level": round(level, 6), "largest_tail_p": round(largest_p, 6)}
+            per[d.instance_name] = {**fit.to_json(), "lognormal_level": round(lognormal, 6),
+                                    "gumbel_level": None if gumbel is None else round(gumbel, 6),
+                                    "tail": "gumbel" if gumbel is not None and gumbel > lognormal else "log-normal",
+                                    "level": round(level, 6), "own_floor": floored,
+                                    "largest_tail_p": round(largest_p, 6)}
             d.calibration = d.calibration.scaled(level)  # type: ignore[union-attr]
             d.calibration.fused_level = round(d.calibration.fused_level * level, 6)
             if largest_p < 0.05 / n:
@@ -317,7 +333,6 @@ def _union_tail(detectors: Sequence[Detector], movable: Sequence[Detector], fixe
              for row, v, f in zip(scores.trials, scores.fused(detectors, config, [d.instance_name for d in movable]),
                                   fixed_alarmed) if not f]
     ordered = sorted((v for v in fused if not math.isnan(v)), reverse=True)
-    room = max(allowed - fixed, 0)
     floor = 1.0
     if room < len(ordered) and ordered[room] >= 1.0:
         floor = ordered[room] * (1 + 1e-6) + 1e-9
