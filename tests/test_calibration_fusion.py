@@ -74,12 +74,13 @@ def quiet(caplog):
     caplog.set_level(logging.ERROR)
 
 
-@pytest.mark.parametrize("n,target,rho", [(30, 0.05, 0.0), (15, 0.01, 0.0), (34, 0.05, 0.6)])
-def test_union_of_three_learned_detectors_meets_the_target_on_fresh_trials(n: int, target: float, rho: float) -> None:
+@pytest.mark.parametrize("n,target,rho,fits", [(30, 0.05, 0.0, 40), (15, 0.01, 0.0, 40), (34, 0.05, 0.6, 20)])
+def test_union_of_three_learned_detectors_meets_the_target_on_fresh_trials(n: int, target: float, rho: float,
+                                                                           fits: int) -> None:
     # each detector alone sits just above its largest calibration maximum (0 alarms allowed), so a common factor
     # fitted to the same trials stays at 1 and the detectors' false alarms add up on new trials
-    common, _ = mean_fused_fpr("common", n, target, rho, fits=12, seed=11)
-    tail, summaries = mean_fused_fpr("tail", n, target, rho, fits=12, seed=11)
+    common, _ = mean_fused_fpr("common", n, target, rho, fits=fits, seed=11)
+    tail, summaries = mean_fused_fpr("tail", n, target, rho, fits=fits, seed=11)
     assert common > 1.5 * target
     assert 0.3 * target <= tail <= 1.2 * target, (common, tail)
     s = summaries[0]
@@ -108,17 +109,22 @@ def test_correlated_detectors_are_not_held_to_a_kth_of_the_target_each() -> None
 
 def test_lognormal_tail_predictive_level_and_censoring() -> None:
     rng = np.random.default_rng(2)
-    exceed = []
+    whole, upper = [], []
     for _ in range(400):  # the predictive level is exceeded at the asked rate on average over fits
-        fit = lognormal_tail(np.exp(rng.normal(0.2, 0.4, 15)))
-        exceed.append(np.mean(np.exp(rng.normal(0.2, 0.4, 4000)) > fit.level(0.01)))
-    assert np.mean(exceed) == pytest.approx(0.01, abs=0.002)
+        maxima, fresh = np.exp(rng.normal(0.2, 0.4, 15)), np.exp(rng.normal(0.2, 0.4, 4000))
+        whole.append(np.mean(fresh > lognormal_tail(maxima, share=1.0).level(0.01)))
+        upper.append(np.mean(fresh > lognormal_tail(maxima).level(0.01)))  # the largest two thirds: a bit wider
+    assert np.mean(whole) == pytest.approx(0.01, abs=0.0015)
+    assert 0.006 <= np.mean(upper) <= 0.01
+    # a few tiny maxima (quiet trials) do not widen the tail the threshold is read from
+    tiny = np.r_[np.exp(rng.normal(0.0, 0.3, 20)), [0.01, 0.02]]
+    assert lognormal_tail(tiny).level(0.01) < 0.6 * lognormal_tail(tiny, share=1.0).level(0.01)
     values = np.exp(rng.normal(0.0, 0.5, 60))
     low = np.sort(values)[:10]
     censored = values.copy()
     censored[np.isin(values, low)] = -np.inf  # the ten lowest quiet for the whole window
-    fit, full = lognormal_tail(censored), lognormal_tail(values)
-    assert fit.censored == 10 and fit.trials == 60
+    fit, full = lognormal_tail(censored, share=1.0), lognormal_tail(values, share=1.0)
+    assert fit.censored == 10 and fit.trials == 60 and fit.fitted == 50
     assert fit.mu == pytest.approx(full.mu, abs=0.1) and fit.sigma == pytest.approx(full.sigma, rel=0.2)
     assert lognormal_tail(np.array([0.5, 0.7, -1.0, np.nan])) is None  # two positive maxima: no tail
 

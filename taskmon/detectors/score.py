@@ -15,6 +15,7 @@ windowed score, :func:`windowed_max`).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -424,6 +425,7 @@ class TailFit:
     trials: int  # maxima it rests on, censored included
     censored: int = 0
     largest: float = float("nan")  # the largest maximum, on the scale the fit was made on
+    fitted: int = 0  # maxima the line was fitted to (the largest); 0: all ``trials``
 
     def level(self, tail_p: float) -> float:
         """The maximum a new nominal trial exceeds with probability ``tail_p``: the predictive quantile.
@@ -433,11 +435,12 @@ class TailFit:
         n - 1 degrees of freedom when the maxima are log-normal; so this
         level is exceeded with probability ``tail_p`` on average over fits,
         not only for the fitted parameters (which would understate the tail
-        with few trials).
+        with few trials). With the line fitted to the largest m maxima only,
+        n is m here (a wider allowance for the noisier estimates).
         """
         from scipy.stats import t as student
 
-        n = max(self.trials, 2)
+        n = max(self.fitted or self.trials, 2)
         q = float(student.ppf(1.0 - float(tail_p), df=n - 1))
         return float(math.exp(self.mu + q * self.sigma * math.sqrt(1.0 + 1.0 / n)))
 
@@ -447,35 +450,44 @@ class TailFit:
 
         if not value > 0:
             return 1.0
-        n = max(self.trials, 2)
+        n = max(self.fitted or self.trials, 2)
         return float(student.sf((math.log(value) - self.mu) / (self.sigma * math.sqrt(1.0 + 1.0 / n)), df=n - 1))
 
     def to_json(self) -> dict[str, Any]:
         return {"mu": round(self.mu, 6), "sigma": round(self.sigma, 6), "trials": self.trials,
-                "censored": self.censored}
+                "censored": self.censored, "fitted": self.fitted or self.trials}
 
 
 #: Fewest positive trial maxima a log-normal tail is fitted to (fewer: no tail model for that detector).
 MIN_TAIL_POSITIVE = 3
 
 
-def lognormal_tail(maxima: np.ndarray) -> TailFit | None:
-    """Fit :class:`TailFit` to nominal trial maxima; None when fewer than 3 are above 0.
+#: Share of the largest trial maxima a log-normal tail is fitted to (the rest enter by their rank only).
+TAIL_SHARE = 2.0 / 3.0
 
-    NaN (no opinion) is left out; a maximum at or below 0, or -inf (a trial
-    too short for the window), is left-censored. Without censoring the fit
-    is the sample mean and standard deviation of the log maxima; with it, a
-    least-squares line of the positive log maxima against the normal scores
-    of their ranks among all (Blom plotting positions), whose intercept and
-    slope are the mean and spread.
+
+def lognormal_tail(maxima: np.ndarray, share: float = TAIL_SHARE) -> TailFit | None:
+    """Fit :class:`TailFit` to the upper part of nominal trial maxima; None when fewer than 3 are above 0.
+
+    NaN (no opinion) is left out. The right tail is what a threshold needs,
+    so only the largest ``share`` of the maxima are fitted and the others
+    are left-censored (a trial whose maximum is tiny, at or below 0, or -inf
+    for a trial too short for the window, would otherwise widen the spread
+    of the logs and with it the upper quantile): a least-squares line of
+    those log maxima against the normal scores of their ranks among all
+    (Blom plotting positions, regression on order statistics), whose
+    intercept and slope are the mean and spread of the log maxima.
+    ``share`` 1 with nothing censored is the sample mean and deviation.
     """
     values = np.asarray(maxima, dtype=np.float64)
     values = values[~np.isnan(values)]
     positive = np.sort(values[values > 0])
-    n, censored = len(values), int(np.sum(~(values > 0)))
+    n = len(values)
     if len(positive) < MIN_TAIL_POSITIVE:
         return None
-    logs = np.log(positive)
+    keep = min(len(positive), max(MIN_TAIL_POSITIVE, int(math.ceil(float(share) * n))))
+    censored = n - keep
+    logs = np.log(positive[len(positive) - keep:])
     if censored == 0:
         mu, sigma = float(logs.mean()), float(logs.std(ddof=1))
     else:
@@ -485,9 +497,10 @@ def lognormal_tail(maxima: np.ndarray) -> TailFit | None:
         scores = np.array([NormalDist().inv_cdf(p) for p in (ranks - 0.375) / (n + 0.25)])
         sigma, mu = (float(v) for v in np.polyfit(scores, logs, 1))
     sigma = max(sigma, 1e-3 * max(abs(mu), 1.0), 1e-6)  # identical maxima: a tiny spread, not none
-    return TailFit(mu=mu, sigma=sigma, trials=n, censored=censored, largest=float(positive[-1]))
+    return TailFit(mu=mu, sigma=sigma, trials=n, censored=censored, largest=float(positive[-1]), fitted=keep)
 
 
+@functools.lru_cache(maxsize=64)
 def gumbel_pivot(n: int, tail_p: float, draws: int = 100_000, seed: int = 0) -> float:
     """The (1 - tail_p) quantile of (X_new - mean) / sd for n + 1 independent Gumbel draws (mean, sd of the n).
 
@@ -521,4 +534,4 @@ def gumbel_level(maxima: np.ndarray, tail_p: float) -> float | None:
         return None
     values = np.where(np.isfinite(values), values, finite.min())
     spread = max(float(values.std(ddof=1)), 1e-6)
-    return float(values.mean() + spread * gumbel_pivot(len(values), tail_p))
+    return float(values.mean() + spread * gumbel_pivot(len(values), round(float(tail_p), 12)))

@@ -70,7 +70,7 @@ EMPIRICAL_ALARMS = 5
 #: Below this many nominal trials the ``tail`` method's extrapolation is said to rest on few trials (a warning).
 MIN_TAIL_TRIALS = 20
 #: Draws of the Gaussian copula that solve for the union's level (fixed seed: the fit is reproducible).
-COPULA_DRAWS = 200_000
+COPULA_DRAWS = 100_000
 
 
 @dataclass
@@ -294,8 +294,8 @@ def _union_tail(detectors: Sequence[Detector], movable: Sequence[Detector], fixe
         values, vectors = np.linalg.eigh(corr)  # the lower bounds need not make a correlation matrix: mend it
         corr = vectors @ np.diag(np.clip(values, 1e-6, None)) @ vectors.T
         corr = corr / np.sqrt(np.outer(np.diag(corr), np.diag(corr)))
-        if k == 1:
-            z_level = float(norm.isf(budget))
+        if k == 1 or np.allclose(corr, np.eye(k)):  # independent: Sidak, exactly
+            z_level = float(norm.isf(1.0 - (1.0 - budget) ** (1.0 / k)))
         else:
             draws = np.random.default_rng(0).standard_normal((COPULA_DRAWS, k)) @ np.linalg.cholesky(corr).T
             z_level = float(np.quantile(draws.max(axis=1), 1.0 - budget))
