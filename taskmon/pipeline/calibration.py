@@ -312,7 +312,7 @@ def _union_tail(detectors: Sequence[Detector], movable: Sequence[Detector], fixe
             gumbel = gumbel_level(maxima[d.instance_name], marginal)
             level = max(lognormal, gumbel if gumbel is not None else lognormal)
             own = np.sort(maxima[d.instance_name][np.isfinite(maxima[d.instance_name])])[::-1]
-            floored = room < len(own) and level <= own[room]
+            floored = bool(room < len(own) and level <= own[room])
             if floored:  # never below its own allowed order statistic: the calibration trials show that much
                 level = float(own[room]) * (1 + 1e-6) + 1e-9
             largest_p = fit.tail_p(fit.largest)
