@@ -15,6 +15,7 @@ windowed score, :func:`windowed_max`).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -407,3 +408,130 @@ class DetectorScore:
 
     def __post_init__(self) -> None:
         self.details = ScoreDetails.from_mapping(self.details)  # a plugin's plain dict becomes typed
+
+
+@dataclass
+class TailFit:
+    """A log-normal model of one detector's nominal trial maxima (the right tail is what matters).
+
+    ``mu`` and ``sigma`` are the mean and standard deviation of the log
+    maxima; ``censored`` counts the trials whose maximum was at or below 0
+    (or quiet for the whole window), which sit below every positive one and
+    enter the fit by their rank only (regression on order statistics).
+    """
+
+    mu: float
+    sigma: float
+    trials: int  # maxima it rests on, censored included
+    censored: int = 0
+    largest: float = float("nan")  # the largest maximum, on the scale the fit was made on
+    fitted: int = 0  # maxima the line was fitted to (the largest); 0: all ``trials``
+
+    def level(self, tail_p: float) -> float:
+        """The maximum a new nominal trial exceeds with probability ``tail_p``: the predictive quantile.
+
+        With mean and spread estimated from n log maxima, a new log maximum
+        minus the mean, over ``sigma * sqrt(1 + 1/n)``, is Student-t with
+        n - 1 degrees of freedom when the maxima are log-normal; so this
+        level is exceeded with probability ``tail_p`` on average over fits,
+        not only for the fitted parameters (which would understate the tail
+        with few trials). With the line fitted to the largest m maxima only,
+        n is m here (a wider allowance for the noisier estimates).
+        """
+        from scipy.stats import t as student
+
+        n = max(self.fitted or self.trials, 2)
+        q = float(student.ppf(1.0 - float(tail_p), df=n - 1))
+        return float(math.exp(self.mu + q * self.sigma * math.sqrt(1.0 + 1.0 / n)))
+
+    def tail_p(self, value: float) -> float:
+        """Predictive probability that a new nominal trial's maximum reaches ``value`` (the inverse of level)."""
+        from scipy.stats import t as student
+
+        if not value > 0:
+            return 1.0
+        n = max(self.fitted or self.trials, 2)
+        return float(student.sf((math.log(value) - self.mu) / (self.sigma * math.sqrt(1.0 + 1.0 / n)), df=n - 1))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"mu": round(self.mu, 6), "sigma": round(self.sigma, 6), "trials": self.trials,
+                "censored": self.censored, "fitted": self.fitted or self.trials}
+
+
+#: Fewest positive trial maxima a log-normal tail is fitted to (fewer: no tail model for that detector).
+MIN_TAIL_POSITIVE = 3
+
+
+#: Share of the largest trial maxima a log-normal tail is fitted to (the rest enter by their rank only).
+TAIL_SHARE = 2.0 / 3.0
+
+
+def lognormal_tail(maxima: np.ndarray, share: float = TAIL_SHARE) -> TailFit | None:
+    """Fit :class:`TailFit` to the upper part of nominal trial maxima; None when fewer than 3 are above 0.
+
+    NaN (no opinion) is left out. The right tail is what a threshold needs,
+    so only the largest ``share`` of the maxima are fitted and the others
+    are left-censored (a trial whose maximum is tiny, at or below 0, or -inf
+    for a trial too short for the window, would otherwise widen the spread
+    of the logs and with it the upper quantile): a least-squares line of
+    those log maxima against the normal scores of their ranks among all
+    (Blom plotting positions, regression on order statistics), whose
+    intercept and slope are the mean and spread of the log maxima.
+    ``share`` 1 with nothing censored is the sample mean and deviation.
+    """
+    values = np.asarray(maxima, dtype=np.float64)
+    values = values[~np.isnan(values)]
+    positive = np.sort(values[values > 0])
+    n = len(values)
+    if len(positive) < MIN_TAIL_POSITIVE:
+        return None
+    keep = min(len(positive), max(MIN_TAIL_POSITIVE, int(math.ceil(float(share) * n))))
+    censored = n - keep
+    logs = np.log(positive[len(positive) - keep:])
+    if censored == 0:
+        mu, sigma = float(logs.mean()), float(logs.std(ddof=1))
+    else:
+        from statistics import NormalDist
+
+        ranks = np.arange(censored + 1, n + 1, dtype=np.float64)
+        scores = np.array([NormalDist().inv_cdf(p) for p in (ranks - 0.375) / (n + 0.25)])
+        sigma, mu = (float(v) for v in np.polyfit(scores, logs, 1))
+    sigma = max(sigma, 1e-3 * max(abs(mu), 1.0), 1e-6)  # identical maxima: a tiny spread, not none
+    return TailFit(mu=mu, sigma=sigma, trials=n, censored=censored, largest=float(positive[-1]), fitted=keep)
+
+
+@functools.lru_cache(maxsize=64)
+def gumbel_pivot(n: int, tail_p: float, draws: int = 100_000, seed: int = 0) -> float:
+    """The (1 - tail_p) quantile of (X_new - mean) / sd for n + 1 independent Gumbel draws (mean, sd of the n).
+
+    The Gumbel is a location-scale family, so this pivot's distribution does
+    not depend on the parameters: ``mean + sd * gumbel_pivot(n, p)`` of n
+    Gumbel maxima is exceeded by a new one with probability p on average over
+    fits (the predictive quantile, as Student's t is for the normal).
+    Monte Carlo with a fixed seed, in blocks (at most 20 M draws in all).
+    """
+    n = max(int(n), 2)
+    draws = int(min(draws, max(20_000_000 // (n + 1), 20_000)))
+    rng = np.random.default_rng(seed)
+    pivots = []
+    for start in range(0, draws, 10_000):
+        sample = rng.gumbel(size=(min(10_000, draws - start), n + 1))
+        past = sample[:, :n]
+        pivots.append((sample[:, n] - past.mean(axis=1)) / past.std(axis=1, ddof=1))
+    return float(np.quantile(np.concatenate(pivots), 1.0 - float(tail_p)))
+
+
+def gumbel_level(maxima: np.ndarray, tail_p: float) -> float | None:
+    """The predictive (1 - tail_p) level of a Gumbel fitted to nominal trial maxima on their own scale.
+
+    A trial quiet for the whole window (-inf) counts at the lowest finite
+    maximum; NaN is left out. None with fewer than 3 finite maxima.
+    """
+    values = np.asarray(maxima, dtype=np.float64)
+    values = values[~np.isnan(values)]
+    finite = values[np.isfinite(values)]
+    if len(finite) < MIN_TAIL_POSITIVE:
+        return None
+    values = np.where(np.isfinite(values), values, finite.min())
+    spread = max(float(values.std(ddof=1)), 1e-6)
+    return float(values.mean() + spread * gumbel_pivot(len(values), round(float(tail_p), 12)))

@@ -3,11 +3,23 @@
 Each detector calibrates itself (:meth:`taskmon.detectors.contract.Detector.calibrate`,
 frame or trial mode). When several detectors are fused, a nominal trial
 alarms when *any* of them does, so per-detector trial targets add up. After
-every detector is calibrated, :func:`calibrate_fusion` replays the fusion on
+every detector is calibrated, :func:`calibrate_fusion` moves the thresholds
+of every detector the base class calibrated (the learned ones) so that the
+fused alarm (with its persistence window) meets ``target_trial_fpr``, on
 the nominal trials the detectors calibrated on (their out-of-fold scores
-where they have them) and scales the thresholds of every detector the base
-class calibrated by one common factor, so that the fused alarm (with its
-persistence window) reaches at most ``target_trial_fpr`` of those trials.
+where they have them):
+
+- ``common``: one common factor on every learned threshold, the level at
+  which at most the target's share of those trials alarm fused. Used with
+  one learned detector, and when the target allows :data:`EMPIRICAL_ALARMS`
+  or more calibration alarms (the order statistic is then a fair estimate).
+- ``tail`` (several learned detectors, fewer allowed alarms, e.g. 1 % or 5 %
+  with 15-60 trials, where each detector sits just above its own largest
+  maximum and the fused alarm is quiet on the calibration trials by
+  construction): a log-normal tail per detector's trial maxima, a Gaussian
+  copula between them, and each threshold at the predictive quantile that
+  makes the union's rate the target on new trials (:func:`_union_tail`).
+
 Detectors with fixed thresholds (rule-based: expectations, the predicate
 chain, or their own trial calibration: the HMM, the video classifier) are
 not moved; the trials they alarm on use up the target first.
@@ -31,16 +43,34 @@ from taskmon.common import FusionStrategy
 from taskmon.detectors.contract import Detector, TrialScores, resolve_trial_level
 from taskmon.detectors.score import (
     DEFAULT_TARGET_FPR,
+    TailFit,
     allowed_alarms,
     fpr_upper_bound,
+    gumbel_level,
+    lognormal_tail,
     needed_trials,
     windowed_max,
 )
+from taskmon.errors import ConfigError
 from taskmon.monitor.fusion import FusionConfig, fuse
 from taskmon.task.model import TaskModel
 from taskmon.trial.trial import Trial
 
 log = logging.getLogger(__name__)
+
+#: How :func:`calibrate_fusion` sets the thresholds of several adjustable detectors: ``tail`` (a log-normal
+#: tail per detector and a Gaussian copula between them, so that the union meets the target on new trials)
+#: or ``common`` (one common factor on the fused score of the calibration trials).
+FUSION_METHODS = ("tail", "common")
+
+#: Calibration alarms the fused target must allow (``floor(target * (n + 1)) - 1``) before the ``tail`` method
+#: gives way to the measured common factor: with 5 or more the empirical quantile of the fused maxima is
+#: itself a fair estimate (100 trials at 5 %, 500 at 1 %).
+EMPIRICAL_ALARMS = 5
+#: Below this many nominal trials the ``tail`` method's extrapolation is said to rest on few trials (a warning).
+MIN_TAIL_TRIALS = 20
+#: Draws of the Gaussian copula that solve for the union's level (fixed seed: the fit is reproducible).
+COPULA_DRAWS = 100_000
 
 
 @dataclass
@@ -111,7 +141,8 @@ def _fuse_frames(normalised: dict[str, np.ndarray], config: FusionConfig, n: int
 
 
 def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Sequence[Trial],
-                     target_trial_fpr: float, window_s: float) -> dict[str, Any]:
+                     target_trial_fpr: float, window_s: float, *, method: str = "tail",
+                     scores: FusedScores | None = None) -> dict[str, Any]:
     """Scale the adjustable detectors' thresholds so the fused alarm meets ``target_trial_fpr``; the summary.
 
     Returns what models.json's ``fit.fusion`` records: the level, how many
@@ -124,18 +155,28 @@ def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Seq
                               "override is not a common scale); each detector keeps its own threshold")
         log.warning(summary["warning"])
         return summary
+    if method not in FUSION_METHODS:
+        raise ConfigError(f"fused calibration: method must be one of {', '.join(FUSION_METHODS)}, got {method!r}")
     movable = [d for d in detectors if adjustable(d)]
     fixed_names = [d.instance_name for d in detectors if not adjustable(d)]
     if not movable:
         summary["note"] = "no detector with thresholds set from nominal scores; nothing to scale"
         return summary
     config = FusionConfig.from_task(task, detectors)
-    scores = fused_scores(detectors, trials)
+    if scores is None:
+        scores = fused_scores(detectors, trials)
     n = len(scores.trials)
     fixed_alarmed = [bool(np.any(v >= 1.0)) for v in scores.fused(detectors, config, fixed_names)] \
         if fixed_names else [False] * n
     fixed = int(sum(fixed_alarmed))
     allowed, resolved = allowed_alarms(target_trial_fpr, n)
+    if method == "tail" and len(movable) > 1 and max(allowed - fixed, 0) < EMPIRICAL_ALARMS and n:
+        summary.update(_union_tail(detectors, movable, fixed_names, scores, config, fixed_alarmed,
+                                   target_trial_fpr, window_s))
+        if "warning" in summary:
+            log.warning(summary["warning"])
+        return summary
+    summary["method"] = "common"
     segments = [next(iter(row.values())) for row in scores.trials]
     maxima = np.array([windowed_max(s.times, v, s.action_ids, window_s)
                        for s, v, f in zip(segments, scores.fused(detectors, config, [d.instance_name for d in movable]),
@@ -172,6 +213,145 @@ def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Seq
     if "warning" in summary:
         log.warning(summary["warning"])
     return summary
+
+
+def _union_tail(detectors: Sequence[Detector], movable: Sequence[Detector], fixed_names: Sequence[str],
+                scores: FusedScores, config: FusionConfig, fixed_alarmed: Sequence[bool], target_trial_fpr: float,
+                window_s: float) -> dict[str, Any]:
+    """The ``tail`` method of :func:`calibrate_fusion`: each adjustable detector's threshold where the union meets
+    the target on new trials; what ``fit.fusion`` records.
+
+    1. Each detector's windowed trial maxima on its own scale (:func:`windowed_max`), and two tail models of
+       them: a log-normal (:func:`taskmon.detectors.score.lognormal_tail`) and a Gumbel on the maxima
+       themselves (:func:`~taskmon.detectors.score.gumbel_level`), the classical law of maxima of light-tailed
+       scores, whose log is still right-skewed where a log-normal would understate the tail.
+    2. How the detectors' maxima go together: rank correlations between them, each replaced by its one-sided
+       95 % lower bound (Fisher z) and floored at 0, as an overstated correlation would put the thresholds
+       too low; a Gaussian copula with that matrix.
+    3. The budget of the learned detectors is the target less the share of calibration trials the fixed
+       detectors alarm on; one normal level ``z`` has ``P(max_j Z_j > z) = budget`` under the copula
+       (:data:`COPULA_DRAWS` draws, fixed seed), and each detector's threshold is the higher of its two
+       predictive quantiles at the marginal tail probability ``1 - Phi(z)`` (between budget / k, independent detectors,
+       and the budget itself, identical ones).
+    4. Floors: no detector below its own allowed order statistic of the calibration maxima, and no more
+       calibration trials alarming fused than the target allows (a common factor >= 1).
+    """
+    from scipy.stats import norm, rankdata
+
+    n = len(scores.trials)
+    fixed = int(sum(fixed_alarmed))
+    allowed, resolved = allowed_alarms(target_trial_fpr, n)
+    budget = target_trial_fpr - fixed / n
+    out: dict[str, Any] = {
+        "method": "tail", "trials": n, "allowed_alarms": allowed, "resolved": resolved, "fixed_alarmed": fixed,
+        "tail_model": "per detector the higher of two predictive quantiles of its windowed trial maxima, a "
+                      "log-normal (Student t, n - 1 df) and a Gumbel (its location-scale pivot); Gaussian copula "
+                      "between detectors (rank correlations, 95 % lower bounds, >= 0)",
+        "min_tail_trials": MIN_TAIL_TRIALS, "scaled": [d.instance_name for d in movable], "fixed": list(fixed_names)}
+    warnings: list[str] = []
+    if budget < 0.1 * target_trial_fpr:
+        warnings.append(f"fused alarm: detectors with fixed thresholds ({', '.join(fixed_names)}) alone flag {fixed} "
+                        f"of {n} nominal calibration trials, about the whole target {target_trial_fpr:g}; the "
+                        f"learned detectors are held to a tenth of it")
+        budget = 0.1 * target_trial_fpr
+    maxima = {d.instance_name: np.array([windowed_max(row[d.instance_name].times,
+                                                      row[d.instance_name].normalised(d.calibration,  # type: ignore[arg-type]
+                                                                                      d.per_action_thresholds),
+                                                      row[d.instance_name].action_ids, window_s)
+                                         for row in scores.trials]) for d in movable}
+    fits: dict[str, TailFit] = {}
+    for d in movable:
+        fit = lognormal_tail(maxima[d.instance_name])
+        if fit is not None:
+            fits[d.instance_name] = fit
+    untailed = [d.instance_name for d in movable if d.instance_name not in fits]
+    if untailed:
+        out["untailed"] = untailed
+        out["note"] = (f"{', '.join(untailed)}: fewer than 3 nominal calibration trials reach a positive level, so no "
+                       f"tail is fitted; their own trial-level thresholds stay")
+    names = list(fits)
+    k = len(names)
+    room = max(allowed - fixed, 0)  # calibration trials the learned detectors may still alarm on
+    out["learned_budget"] = round(budget, 6)
+    if k:
+        ranks = []
+        for name in names:  # normal scores of the ranks (NaN: no opinion, left out; -inf ties at the bottom)
+            v = maxima[name]
+            z = np.full(n, np.nan)
+            finite = ~np.isnan(v)
+            m = int(finite.sum())
+            z[finite] = norm.ppf((rankdata(v[finite]) - 0.375) / (m + 0.25))
+            ranks.append(z)
+        corr = np.eye(k)
+        for a in range(k):
+            for b in range(a + 1, k):
+                both = ~np.isnan(ranks[a]) & ~np.isnan(ranks[b])
+                m = int(both.sum())
+                r = float(np.corrcoef(ranks[a][both], ranks[b][both])[0, 1]) if m > 3 else 0.0
+                r = 0.0 if not math.isfinite(r) else r
+                low = math.tanh(math.atanh(min(max(r, -0.999), 0.999)) - 1.6449 / math.sqrt(m - 3)) if m > 3 else 0.0
+                corr[a, b] = corr[b, a] = max(low, 0.0)
+        values, vectors = np.linalg.eigh(corr)  # the lower bounds need not make a correlation matrix: mend it
+        corr = vectors @ np.diag(np.clip(values, 1e-6, None)) @ vectors.T
+        corr = corr / np.sqrt(np.outer(np.diag(corr), np.diag(corr)))
+        if k == 1 or np.allclose(corr, np.eye(k)):  # independent: Sidak, exactly
+            z_level = float(norm.isf(1.0 - (1.0 - budget) ** (1.0 / k)))
+        else:
+            draws = np.random.default_rng(0).standard_normal((COPULA_DRAWS, k)) @ np.linalg.cholesky(corr).T
+            z_level = float(np.quantile(draws.max(axis=1), 1.0 - budget))
+        marginal = float(norm.sf(z_level))
+        out.update({"copula_z": round(z_level, 4), "marginal_tail_p": round(marginal, 6),
+                    "extrapolated": marginal < 1.0 / (n + 1),
+                    "correlation": {"detectors": names, "lower_95": np.round(corr, 3).tolist()}})
+        per: dict[str, Any] = {}
+        for d in movable:
+            if d.instance_name not in fits:
+                continue
+            fit = fits[d.instance_name]
+            lognormal = fit.level(marginal)
+            gumbel = gumbel_level(maxima[d.instance_name], marginal)
+            level = max(lognormal, gumbel if gumbel is not None else lognormal)
+            own = np.sort(maxima[d.instance_name][np.isfinite(maxima[d.instance_name])])[::-1]
+            floored = bool(room < len(own) and level <= own[room])
+            if floored:  # never below its own allowed order statistic: the calibration trials show that much
+                level = float(own[room]) * (1 + 1e-6) + 1e-9
+            largest_p = fit.tail_p(fit.largest)
+            per[d.instance_name] = {**fit.to_json(), "lognormal_level": round(lognormal, 6),
+                                    "gumbel_level": None if gumbel is None else round(gumbel, 6),
+                                    "tail": "gumbel" if gumbel is not None and gumbel > lognormal else "log-normal",
+                                    "level": round(level, 6), "own_floor": floored,
+                                    "largest_tail_p": round(largest_p, 6)}
+            d.calibration = d.calibration.scaled(level)  # type: ignore[union-attr]
+            d.calibration.fused_level = round(d.calibration.fused_level * level, 6)
+            if largest_p < 0.05 / n:
+                warnings.append(f"fused alarm: {d.instance_name}'s largest nominal trial maximum lies further out than "
+                                f"a log-normal tail fitted to {n} trials puts it (tail probability {largest_p:.2g}); "
+                                f"its false alarms on new trials may exceed the model's")
+        out["detectors"] = per
+    # the floor: on the calibration trials themselves the fused alarm may not exceed what the target allows
+    fused = [windowed_max(row[movable[0].instance_name].times, v, row[movable[0].instance_name].action_ids, window_s)
+             for row, v, f in zip(scores.trials, scores.fused(detectors, config, [d.instance_name for d in movable]),
+                                  fixed_alarmed) if not f]
+    ordered = sorted((v for v in fused if not math.isnan(v)), reverse=True)
+    floor = 1.0
+    if room < len(ordered) and ordered[room] >= 1.0:
+        floor = ordered[room] * (1 + 1e-6) + 1e-9
+        for d in movable:
+            d.calibration = d.calibration.scaled(floor)  # type: ignore[union-attr]
+            d.calibration.fused_level = round(d.calibration.fused_level * floor, 6)
+    alarmed = int(sum(v >= 1.0 for v in (x / floor for x in ordered))) + fixed
+    out.update({"floor_level": round(floor, 6), "alarmed": alarmed,
+                "fpr_upper_95": round(fpr_upper_bound(alarmed, n), 4),
+                "levels": {d.instance_name: d.calibration.fused_level for d in movable  # type: ignore[union-attr]
+                           if d.calibration is not None}})
+    if n < MIN_TAIL_TRIALS:
+        warnings.append(f"fused alarm: the thresholds of {', '.join(names)} extrapolate a log-normal tail of their trial "
+                        f"maxima fitted to {n} nominal calibration trials (fewer than {MIN_TAIL_TRIALS}), so the "
+                        f"target {target_trial_fpr:g} rests on the model more than on the trials; give more nominal "
+                        f"trials")
+    if warnings:
+        out["warning"] = "; ".join(warnings)
+    return out
 
 
 def learn_min_duration(task: TaskModel, detectors: Sequence[Detector], trials: Sequence[Trial],
