@@ -78,6 +78,9 @@ STATIC_ROTATION_DEG = 0.2
 ROI_MARGIN_FRACTION = 0.04
 #: Frames an alarm must last before the fused verdict (``fusion.min_duration_s``).
 PERSISTENCE_FRAMES = 4.5
+#: The draft's trial-level calibration target (``fusion.target_trial_fpr``): the share of nominal trials a learned
+#: detector may alarm on, the deployment requirement a roboticist states per trial, not per frame.
+TARGET_TRIAL_FPR = 0.05
 #: Nominal trials the motion expectation detector wants (docs/motion.md).
 MOTION_TRIALS = 12
 #: An object counts as seen in an action when boxed in this fraction of its frames, in every trial.
@@ -879,8 +882,12 @@ def draft_task(trials_dir: str | Path, out: str | Path, *, mapping: str | Path |
         if n < MOTION_TRIALS:
             notes.append(f"motion_expectation wants {MOTION_TRIALS} or more nominal training trials; {n} here")
     persist = _ceil(PERSISTENCE_FRAMES / fps)
-    L.append(f"fusion: {{strategy: max, min_duration_s: {_num(persist)}}}  # {PERSISTENCE_FRAMES:g} frames at "
-             f"{fps:.4g} fps: an alarm must outlast single-frame flicker")
+    L += ["fusion:",
+          "  strategy: max",
+          f"  min_duration_s: {_num(persist)}  # {PERSISTENCE_FRAMES:g} frames at {fps:.4g} fps: an alarm must outlast "
+          f"single-frame flicker",
+          f"  target_trial_fpr: {TARGET_TRIAL_FPR:g}  # learned thresholds keep all but {TARGET_TRIAL_FPR:.0%} of "
+          f"nominal trials quiet (trial-level calibration, docs/monitor.md)"]
     text = "\n".join(L) + "\n"
     task = parse_task(text, file=str(out))  # the draft must be a valid task; a problem here is a bug of init
     failed = read_failed_trials(folder) if mapping is None else []
