@@ -67,6 +67,22 @@ actions:
         within_px: 10
         after_s: 0.1
         description: The item moves with the gripper while it is carried (its box touches the gripper's).
+      - name: load_kept
+        signal: wrench.fz
+        relative_to: action_start
+        change: ratio
+        above: 0.65
+        after_s: 0.1
+        description: The wrist keeps at least 65 % of the load it carried when the move began (no part fell off;
+          a part of the item weighs 40-60 % of it).
+      - name: item_keeps_shape
+        object: object
+        predicate: keeps_size
+        relative_to: end_effector
+        within_fraction: 0.35
+        after_s: 0.1
+        description: The item's box keeps its size against the gripper's (within 35 %) while it is carried; packaging
+          that opens or an item that comes apart makes it grow.
   - id: 2
     name: wait
     description: Hold the item above the destination container.
@@ -91,6 +107,19 @@ actions:
         to: end_effector
         within_px: 10
         description: The item is still in the gripper.
+      - name: load_kept
+        signal: wrench.fz
+        relative_to: action_start
+        change: ratio
+        above: 0.65
+        description: The wrist keeps at least 65 % of the load it held when the wait began.
+      - name: item_keeps_shape
+        object: object
+        predicate: keeps_size
+        relative_to: end_effector
+        within_fraction: 0.15
+        description: The item's box keeps its size against the gripper's (within 15 %, as the camera holds still)
+          while the robot waits.
   - id: 3
     name: place
     description: Lower the item into the destination container and open the gripper.
@@ -143,14 +172,14 @@ failure_modes:
     actions: [move_destination, wait, place]
     description: The item's packaging opened while it was carried (its lid swung open).
     recovery: Put the item aside for inspection and repackaging.
-    signatures: [video_classifier]
+    signatures: [video_classifier, item_keeps_shape]
     persists: true
   - name: deconstruction
     class_id: 2
     actions: [move_destination, wait, place]
     description: The item came apart into two pieces; one piece fell.
     recovery: Collect both pieces and send the item for inspection.
-    signatures: [video_classifier, carrying_force, waiting_force]
+    signatures: [video_classifier, load_kept, item_keeps_shape]
     persists: true
   - name: multi_pick
     class_id: 3

@@ -96,8 +96,10 @@ def trial_extremes(task: TaskModel, record: Record) -> dict[tuple[int, str], dic
 
 
 def tare_group(e: Expectation) -> tuple[str, bool]:
-    """Expectations that read the same values: the same signal with the same tare setting."""
-    return str(e.signal), bool(e.tare)
+    """Expectations that read the same values: the same signal with the same tare setting (a bound relative to
+    the action start reads changes, not values: its own group)."""
+    signal = str(e.signal) if e.relative_to is None else f"{e.signal} ({e.change} since the action start)"
+    return signal, bool(e.tare)
 
 
 class SignalSpans:

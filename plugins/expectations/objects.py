@@ -12,7 +12,10 @@ its threshold (see :class:`taskmon.task.model.ObjectExpectation`):
 - ``inside``: the fraction of its box inside the box of ``of`` (an object, or a fixed-box region);
 - ``near``: the gap in pixels between its box and the box of ``to`` (0 when they overlap);
 - ``moved`` / ``still``: how far its box centre moved since the action started (since ``after_s``),
-  minus the motion of ``relative_to``'s centre when given.
+  minus the motion of ``relative_to``'s centre when given;
+- ``keeps_size``: the largest relative change of its box's width or height since then (0.4: one of them
+  grew or shrank by 40 %), each divided by the same change of ``relative_to``'s box when given (a camera
+  that comes closer scales both boxes alike).
 
 Pixels are those of the task camera's image width (``robot.camera.width``), so
 a trial recorded at another size reads the same. ``when: always / eventually /
@@ -156,7 +159,7 @@ class _Run:
     action: Action
     start_time: float
     last_time: float
-    reference: dict[str, np.ndarray] = field(default_factory=dict)  # moved / still: centre at the start
+    reference: dict[str, np.ndarray] = field(default_factory=dict)  # moved / still / keeps_size: at the start
     satisfied: dict[str, bool] = field(default_factory=dict)
     best: dict[str, float] = field(default_factory=dict)
     best_value: dict[str, float] = field(default_factory=dict)
@@ -299,6 +302,8 @@ class ObjectChecker(RunEnds):
         if e.predicate == "near":
             return f"{e.object} gap to {e.target or END_EFFECTOR}"
         relative = f" vs {e.relative_to}" if e.relative_to else ""
+        if e.predicate == "keeps_size":
+            return f"{e.object} size change{relative}"
         return f"{e.object} displacement{relative}"
 
     def _reading(self, e: ObjectExpectation, value: float, boxes: _FrameBoxes) -> dict[str, Any]:
@@ -306,7 +311,7 @@ class ObjectChecker(RunEnds):
         its threshold, and under ``objects`` the boxes it read on this frame (the object, and the container,
         region or object it is compared with), in the pixels of the trial's own images: ``size`` when the frame
         was read, else left out (the report then takes the size of the frames it draws on)."""
-        unit = "fraction" if e.predicate in ("visible", "inside") else "px"
+        unit = "fraction" if e.predicate in ("visible", "inside", "keeps_size") else "px"
         item: dict[str, Any] = {"name": e.name, "label": self._label(e), "value": float(value), "unit": unit,
                                 "above": e.threshold if e.at_least else None,
                                 "below": None if e.at_least else e.threshold, "when": e.when}
@@ -331,7 +336,7 @@ class ObjectChecker(RunEnds):
 
     @staticmethod
     def _amount(e: ObjectExpectation, value: float) -> str:
-        return f"{100 * value:.0f} %" if e.predicate in ("visible", "inside") else f"{value:.1f} px"
+        return f"{100 * value:.0f} %" if e.predicate in ("visible", "inside", "keeps_size") else f"{value:.1f} px"
 
     def _state(self, e: ObjectExpectation, value: float) -> str:
         """What the object's box shows, in an operator's words."""
@@ -343,6 +348,8 @@ class ObjectChecker(RunEnds):
         if e.predicate == "near":
             return f"{obj} is {amount} from '{e.target}'"
         relative = f" relative to '{e.relative_to}'" if e.relative_to else ""
+        if e.predicate == "keeps_size":
+            return f"{obj}'s box changed size by {amount}{relative} since the start of the action"
         return f"{obj} moved {amount}{relative} since the start of the action"
 
     def _expected(self, e: ObjectExpectation) -> str:
@@ -358,7 +365,7 @@ class ObjectChecker(RunEnds):
         value = run.best_value.get(e.name)
         closest = "no box" if value is None else f"closest {self._amount(e, value)}"
         what = {"visible": "in view", "inside": f"inside '{e.target}'", "near": f"near '{e.target}'",
-                "moved": "moved", "still": "still"}[e.predicate]
+                "moved": "moved", "still": "still", "keeps_size": "of its starting size"}[e.predicate]
         sentence = (f"object '{e.object}' was never {what} within {e.within_s:.2f} s of the start of the action "
                     f"({self._expected(e)}, {closest})")
         return self._violation(e, "eventually", run.action, time, margin if math.isfinite(margin) else -1.0,
@@ -367,7 +374,7 @@ class ObjectChecker(RunEnds):
     def _violation(self, e: ObjectExpectation, kind: str, action: Action, time: float, margin: float,
                    value: float | None, what: str, with_expected: bool = True) -> Violation:
         trial_time = time - (self._trial_start or 0.0)
-        unit = "fraction" if e.predicate in ("visible", "inside") else "px"
+        unit = "fraction" if e.predicate in ("visible", "inside", "keeps_size") else "px"
         if with_expected:
             what = f"{what}, {self._expected(e)} (margin {self._signed(e, margin)})"
         sentence = f"expectation '{e.name}': {what} at t={trial_time:.2f} s in action '{action.name}'"
@@ -426,6 +433,8 @@ class _FrameBoxes:
         if e.predicate == "near":
             other = self.box(e.target or END_EFFECTOR)
             return math.nan if other is None else box_gap(box, other) * self.scale
+        if e.predicate == "keeps_size":
+            return self._size_change(e, run, box)
         point = centre(box)
         if e.relative_to is not None:
             other = self.box(e.relative_to)
@@ -434,3 +443,21 @@ class _FrameBoxes:
             point = point - centre(other)
         reference = run.reference.setdefault(e.name, point)
         return float(np.linalg.norm(point - reference)) * self.scale
+
+    def _size_change(self, e: ObjectExpectation, run: _Run, box: np.ndarray) -> float:
+        """keeps_size: max over width and height of |size / size at the start - 1|, against ``relative_to``."""
+        size = _size(box)
+        if e.relative_to is not None:
+            other = self.box(e.relative_to)
+            if other is None:
+                return math.nan
+            size = size / _size(other)
+        if not np.all(np.isfinite(size)) or np.any(size <= _EPS):
+            return math.nan
+        reference = run.reference.setdefault(e.name, size)
+        return float(np.max(np.abs(size / reference - 1.0)))
+
+
+def _size(box: np.ndarray) -> np.ndarray:
+    """(width, height) of a box, at least a pixel each (a box that collapses to a line stays comparable)."""
+    return np.maximum(np.array([box[2] - box[0], box[3] - box[1]], dtype=np.float64), 1.0)

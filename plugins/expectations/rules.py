@@ -118,6 +118,7 @@ class _Run:
     best: dict[str, float] = field(default_factory=dict)  # eventually: best margin so far
     best_value: dict[str, float] = field(default_factory=dict)
     last_value: dict[str, float] = field(default_factory=dict)  # at_end: latest finite reading
+    reference: dict[str, float] = field(default_factory=dict)  # relative_to: action_start: the first reading
     order: Violation | None = None
     missed: dict[str, Violation] = field(default_factory=dict)  # eventually deadlines passed
     finished: bool = False
@@ -275,10 +276,13 @@ class ExpectationChecker(RunEnds):
         value = rule.reader.value(observation, self._tare.get(rule.reader.name) if e.tare else None)
         if elapsed + _EPS < e.after_s:
             return []
+        if e.relative_to is not None:
+            value = self._relative(e, run, value)
+        unit = self._unit(rule)
         finite = math.isfinite(value)
         if finite:
             self.readings.append({"name": e.name, "label": self._label(rule), "value": float(value),
-                                  "unit": rule.reader.unit, "above": e.above, "below": e.below, "when": e.when})
+                                  "unit": unit, "above": e.above, "below": e.below, "when": e.when})
         if finite:
             run.last_value[e.name] = value
             if self.record is not None:
@@ -290,9 +294,9 @@ class ExpectationChecker(RunEnds):
             if margin >= 0:
                 return []
             return [self._violation(
-                e.name, "always", run.action, observation.time, margin, value, bound, rule.reader.unit,
-                f"{self._label(rule)} = {format_value(value, rule.reader.unit)}, expected "
-                f"{expected_words(e.above, e.below, rule.reader.unit)} (margin {_signed(margin, rule.reader.unit)})")]
+                e.name, "always", run.action, observation.time, margin, value, bound, unit,
+                f"{self._label(rule)} = {format_value(value, unit)}, expected "
+                f"{expected_words(e.above, e.below, unit)} (margin {_signed(margin, unit)})")]
         if e.when == "eventually":
             assert e.within_s is not None
             if run.satisfied.get(e.name):
@@ -314,7 +318,7 @@ class ExpectationChecker(RunEnds):
 
     def _missed(self, rule: _Rule, run: _Run, time: float) -> Violation:
         e = rule.expectation
-        unit = rule.reader.unit
+        unit = self._unit(rule)
         margin = run.best.get(e.name, -math.inf)
         best_value = run.best_value.get(e.name)
         _, bound = bound_margin(best_value, e.above, e.below) if best_value is not None else (0.0, None)
@@ -346,7 +350,7 @@ class ExpectationChecker(RunEnds):
                 value = run.last_value[e.name]
                 margin, bound = bound_margin(value, e.above, e.below)
                 if margin < 0:
-                    unit = rule.reader.unit
+                    unit = self._unit(rule)
                     found.append(self._violation(
                         e.name, "at_end", run.action, run.last_time, margin, value, bound, unit,
                         f"{self._label(rule)} = {format_value(value, unit)} at the end of the action, expected "
@@ -362,8 +366,27 @@ class ExpectationChecker(RunEnds):
                     self._tare[name] = value
 
     @staticmethod
+    def _relative(e: Expectation, run: _Run, value: float) -> float:
+        """The reading against the expectation's first finite reading in this run (``relative_to``)."""
+        if not math.isfinite(value):
+            return math.nan
+        start = run.reference.setdefault(e.name, value)
+        if e.change == "ratio":
+            return value / start if abs(start) > 1e-6 else math.nan
+        return value - start
+
+    @staticmethod
+    def _unit(rule: _Rule) -> str:
+        e = rule.expectation
+        return "" if e.relative_to is not None and e.change == "ratio" else rule.reader.unit
+
+    @staticmethod
     def _label(rule: _Rule) -> str:
-        return f"{rule.reader.name} (tared)" if rule.expectation.tare else rule.reader.name
+        e = rule.expectation
+        name = f"{rule.reader.name} (tared)" if e.tare else rule.reader.name
+        if e.relative_to is None:
+            return name
+        return f"{name} / its action-start value" if e.change == "ratio" else f"{name} change since the action start"
 
     def _violation(self, name: str, kind: str, action: Action, time: float, margin: float, value: float | None,
                    bound: float | None, unit: str, what: str) -> Violation:

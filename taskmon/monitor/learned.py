@@ -10,7 +10,12 @@ symbolic scores, the onset's progress through the action). At run time it
 ranks the modes it has examples of among those possible in the action; a
 mode without examples keeps the symbolic ranking, and so does an action where
 the learned model's best guess is not possible or not at least twice as likely
-(to the learned model) as the symbolic pick.
+(to the learned model) as the symbolic pick. It decides close calls only: it
+does not name a mode whose symbolic score is below half the symbolic pick's,
+nor one that a held check contradicts (the candidate's ``held``) over a
+symbolic pick that none contradicts. Fitted on a handful of labelled trials
+per mode, it otherwise learns what those few happened to share (the action the
+failure showed in, checks that held by chance) and overrides clear evidence.
 
 :class:`ConfidenceCalibration` maps the monitor's raw confidence to the
 probability that the verdict is right (Platt scaling on held-out trials,
@@ -37,6 +42,8 @@ L2 = 0.5  # weight decay of the logistic regression: a few dozen examples, keep 
 STEPS = 800
 #: the learned identifier overrides the symbolic pick only when it finds another mode this many times likelier
 OVERRIDE_ODDS = 2.0
+#: ... and only for a mode whose symbolic score is at least this share of the symbolic pick's (a close call)
+CLOSE_CALL = 0.5
 
 
 def evidence_features(fired: Sequence[Any], held: Mapping[str, Held], ranked: Sequence[Candidate],
@@ -106,6 +113,12 @@ class LearnedIdentifier:
         best = max(probs, key=lambda m: probs[m])
         if best != top.mode.name and top.score > 0 and probs[best] < OVERRIDE_ODDS * probs.get(top.mode.name, 0.0):
             best = top.mode.name  # the task model's pick stands unless the learned one is clearly surer
+        pick = next(c for c in ranked if c.mode.name == best)
+        if best != top.mode.name and top.score > 0 and (
+                (pick.held and not top.held) or pick.score < CLOSE_CALL * top.score):
+            # a check the learned pick lists was checked and held while none of the symbolic pick's did, or
+            # the task model finds far less evidence for it: a few labelled examples decide close calls only
+            best = top.mode.name
         mode = next(c.mode for c in ranked if c.mode.name == best)
         return mode, probs[best]
 

@@ -149,6 +149,12 @@ class Expectation(Strict):
     - ``always``: at every frame while the action runs (after ``after_s``);
     - ``eventually``: at least once within ``within_s`` seconds of the action start;
     - ``at_end``: at the last frame of the action.
+
+    ``relative_to: action_start`` compares the reading with the signal's value at the action start (its
+    first reading after ``after_s``) instead of its raw value: with ``change: difference`` (the default) the
+    bounds apply to ``value - start``, with ``change: ratio`` to ``value / start`` (``above: 0.65``: the
+    wrist keeps at least 65 % of the load it carried when the action began, so nothing fell off).
+    A ratio whose start value is within 1e-6 of zero has no opinion.
     """
 
     name: str
@@ -169,6 +175,13 @@ class Expectation(Strict):
         default=False,
         description="Subtract the signal's value at the start of the trial (removes a force-torque bias).",
     )
+    relative_to: Literal["action_start"] | None = Field(
+        default=None,
+        description="action_start: bound the change since the action's first reading (after after_s), not the "
+        "raw value.")
+    change: Literal["difference", "ratio"] = Field(
+        default="difference",
+        description="With relative_to: bound value - start (difference) or value / start (ratio).")
     description: str | None = None
 
     @property
@@ -184,13 +197,18 @@ class Expectation(Strict):
             raise ValueError(f"'above' ({self.above}) must be smaller than 'below' ({self.below})")
         if self.when == "eventually" and self.within_s is None:
             raise ValueError("when: eventually needs 'within_s' (seconds from the action start)")
+        if self.change != "difference" and self.relative_to is None:
+            raise ValueError(f"'change: {self.change}' needs 'relative_to: action_start'")
+        if self.relative_to is not None and self.learns:
+            raise ValueError("a bound relative to the action start cannot be learned: write it as a number "
+                             "(e.g. 'above: 0.7' with 'change: ratio')")
         return self
 
 
 #: The end effector's box: recorded in a trial's object boxes, or projected from the URDF (forward kinematics).
 END_EFFECTOR = "end_effector"
 
-ObjectPredicate = Literal["visible", "inside", "near", "moved", "still"]
+ObjectPredicate = Literal["visible", "inside", "near", "moved", "still", "keeps_size"]
 
 #: Per predicate: its threshold key, the default threshold, and whether the value must be at least
 #: (True) or at most (False) the threshold.
@@ -200,6 +218,7 @@ PREDICATE_THRESHOLDS: dict[str, tuple[str, float, bool]] = {
     "near": ("within_px", 10.0, False),
     "moved": ("by_px", 20.0, True),
     "still": ("within_px", 5.0, False),
+    "keeps_size": ("within_fraction", 0.3, False),
 }
 #: Per predicate: the reference keys it takes (required ones first).
 _PREDICATE_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -208,6 +227,7 @@ _PREDICATE_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "near": ((), ("to",)),
     "moved": ((), ("relative_to",)),
     "still": ((), ("relative_to",)),
+    "keeps_size": ((), ("relative_to",)),
 }
 
 
@@ -222,7 +242,11 @@ class ObjectExpectation(Strict):
       ``end_effector``: the object moves with the gripper);
     - ``moved``: its box centre moved at least ``by_px`` (default 20) pixels since the action started
       (since ``after_s``), optionally ``relative_to`` another object (cancels the camera's own motion);
-    - ``still``: its box centre moved at most ``within_px`` (default 5) pixels since then.
+    - ``still``: its box centre moved at most ``within_px`` (default 5) pixels since then;
+    - ``keeps_size``: its box's width and height each changed by at most ``within_fraction`` (default
+      0.3) of their size since the action started (since ``after_s``), optionally ``relative_to`` another
+      object (its box's change divided out: the camera coming closer scales both; an item whose
+      packaging opens or that comes apart grows against the gripper's box).
 
     Pixels are pixels of the task camera's image (``robot.camera.width``): distances in a trial
     recorded at another width are scaled to it. ``when``, ``within_s`` and ``after_s`` mean what they
@@ -236,11 +260,14 @@ class ObjectExpectation(Strict):
     of: str | None = Field(default=None, description="inside: the container object, or a fixed-box region.")
     to: str | None = Field(default=None, description="near: the other object (default end_effector).")
     relative_to: str | None = Field(default=None,
-                                    description="moved / still: measure the motion relative to this object.")
+                                    description="moved / still / keeps_size: measure the motion (size change) "
+                                    "relative to this object.")
     fraction: float | None = Field(default=None, gt=0, le=1,
                                    description="visible / inside: the box's area fraction that must lie in.")
     within_px: float | None = Field(default=None, ge=0, description="near / still: at most this many pixels.")
     by_px: float | None = Field(default=None, gt=0, description="moved: at least this many pixels.")
+    within_fraction: float | None = Field(
+        default=None, gt=0, description="keeps_size: the largest relative change of the box's width or height.")
     when: Literal["always", "eventually", "at_end"] = "always"
     within_s: float | None = Field(default=None, gt=0)
     after_s: float = Field(default=0.0, ge=0, description="Ignore this many seconds after the action starts.")
@@ -256,7 +283,7 @@ class ObjectExpectation(Strict):
             if getattr(self, key) is not None and key not in required + optional:
                 raise ValueError(f"{key!r} does not apply to predicate {self.predicate!r}")
         own = PREDICATE_THRESHOLDS[self.predicate][0]
-        for key in ("fraction", "within_px", "by_px"):
+        for key in ("fraction", "within_px", "by_px", "within_fraction"):
             if getattr(self, key) is not None and key != own:
                 raise ValueError(f"{key!r} does not apply to predicate {self.predicate!r} (it takes {own!r})")
         if self.when == "eventually" and self.within_s is None:
