@@ -54,6 +54,13 @@ actions:
         signal: wrench.fz
         below: 1.8
         description: No load on the wrist yet.
+      - name: object_in_hand
+        object: object
+        predicate: near
+        to: hand
+        within_px: 10
+        description: The person brings the object in their hand (its box touches the hand's); a frame without
+          either box is no opinion.
   - id: 2
     name: interact
     description: The person puts the object between the fingers, the gripper closes on it, the person lets go.
@@ -71,6 +78,13 @@ actions:
         below: 0.25
         when: at_end
         description: The gripper has closed on the object (partially closed, not empty, not open).
+      - name: object_in_hand
+        object: object
+        predicate: near
+        to: hand
+        within_px: 10
+        description: The person's hand stays on the object until the gripper has closed on it (they let go as the
+          arm retracts).
   - id: 3
     name: retract
     description: The arm returns to its tucked pose holding the object; the person steps back.
@@ -112,7 +126,8 @@ failure_modes:
     actions: [approach, interact]
     description: The object fell before the robot could grasp it; the gripper closed on nothing.
     recovery: Pick the object up from the floor, or ask the person to pick it up and hand it over again.
-    signatures: [object_grasped, object_received, holding_received, flow_prediction, video_classifier, unexpected_motion:handover]
+    signatures: [object_in_hand, object_grasped, object_received, holding_received, flow_prediction, video_classifier,
+      unexpected_motion:handover]
     persists: true
   - name: no_approach
     class_id: 1

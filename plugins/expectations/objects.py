@@ -349,7 +349,7 @@ class ObjectChecker(RunEnds):
             return f"{obj} is {amount} from '{e.target}'"
         relative = f" relative to '{e.relative_to}'" if e.relative_to else ""
         if e.predicate == "keeps_size":
-            return f"{obj}'s box changed size by {amount}{relative} since the start of the action"
+            return f"the box of {obj} changed size by {amount}{relative} since the start of the action"
         return f"{obj} moved {amount}{relative} since the start of the action"
 
     def _expected(self, e: ObjectExpectation) -> str:
