@@ -46,6 +46,12 @@ actions:
         above: -0.25
         below: 0.25
         description: The gripper is partially closed (on the book), neither open nor fully closed.
+      - name: book_in_gripper
+        object: book
+        predicate: near
+        to: end_effector
+        within_px: 10
+        description: The book moves with the gripper (its box touches the gripper's); a push shakes both alike.
   - id: 1
     name: place
     description: Push the book into the gap and set it down on the board.
@@ -64,6 +70,12 @@ actions:
         above: -0.25
         below: 0.25
         description: The book stays in the gripper until it is released.
+      - name: book_in_gripper
+        object: book
+        predicate: near
+        to: end_effector
+        within_px: 10
+        description: The book is still in the gripper while it is pushed into the gap.
       - name: lateral_contact
         signal: wrench.fy
         above: -2.5
@@ -137,7 +149,7 @@ failure_modes:
     actions: [approach]
     description: The book slipped out of the gripper while the arm was moving towards the shelf.
     recovery: Stop, find the book on the floor and grasp it again with a firmer grip.
-    signatures: [holding_book_force, holding_book_gripper, placing_gripper, unexpected_motion:book]
+    signatures: [book_in_gripper, holding_book_force, holding_book_gripper, placing_gripper, unexpected_motion:book]
     persists: true
   - name: external_push
     class_id: 4

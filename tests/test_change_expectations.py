@@ -232,3 +232,27 @@ def test_the_learned_identifier_does_not_overrule_clear_symbolic_evidence() -> N
     assert identifier.choose(features, ranked(1.0))[0] is opened
     # a close call, but a check open lists held while none of deconstruction's did
     assert identifier.choose(features, ranked(1.0, ("load_kept",)))[0] is decon
+
+
+# -- the trial's verdict: a lasting failure an expectation backs outranks an earlier passing one on motion alone ----
+def test_a_later_lasting_failure_backed_by_an_expectation_names_the_trial_over_an_earlier_motion_alarm() -> None:
+    from taskmon.monitor.monitor import _trial_failure
+    from taskmon.report.model import ActionReport, ModeCandidate
+
+    def action(name, start, verdict, score):
+        return ActionReport(id=0, name=name, start=start, end=start + 0.5, start_frame=0, end_frame=1,
+                            verdict=verdict, confidence=0.8, candidates=[ModeCandidate(name=verdict, score=score,
+                                                                                      reason="...")])
+
+    approach, place = action("approach", 1.0, "external_push", 1.0), action("place", 2.0, "nominal", 0.0)
+    retract = action("retract", 3.6, "book_falls", 1.1)
+    actions, failed = [approach, place, retract], [approach, retract]
+    checked = frozenset({("retract", 3.6)})  # book_in_view failed in the retract; the approach saw motion only
+    lasting = frozenset({"book_falls"})
+    assert _trial_failure(actions, failed, checked, lasting) is retract
+    assert _trial_failure(actions, failed, checked) is approach  # nothing declared lasting: the earliest stands
+    # an earlier failure an expectation backs, or an earlier lasting one, still names the trial
+    assert _trial_failure(actions, failed, checked | {("approach", 1.0)}, lasting) is approach
+    assert _trial_failure(actions, failed, checked, lasting | {"external_push"}) is approach
+    # a later lasting failure on motion alone does not outrank it
+    assert _trial_failure(actions, failed, frozenset(), lasting) is approach

@@ -139,7 +139,8 @@ def _named_score(action: ActionReport) -> float:
 
 
 def _trial_failure(actions: Sequence[ActionReport], failed: Sequence[ActionReport],
-                   checked: frozenset[tuple[str, float]] = frozenset()) -> ActionReport:
+                   checked: frozenset[tuple[str, float]] = frozenset(),
+                   lasting: frozenset[str] = frozenset()) -> ActionReport:
     """The failed action that names the trial.
 
     The earliest failure a failure mode explains (an unexplained alarm names
@@ -150,6 +151,13 @@ def _trial_failure(actions: Sequence[ActionReport], failed: Sequence[ActionRepor
     where a violated expectation of the task model backs the named mode
     (``checked``: the (name, start) of those actions) rather than motion or
     detector scores alone, then by the named mode's score.
+
+    A passing failure (its mode not in ``lasting``) named on motion or detector
+    scores alone leaves the world as it was; when a later alarm run names a
+    lasting mode (``persists: true``) that a violated expectation backs, that
+    one names the trial: it is what went wrong for good (a book that falls in
+    the retract after a motion alarm in the approach). The earlier one stays
+    in the report as its action's verdict.
     """
     runs: list[list[ActionReport]] = []
     run: list[ActionReport] = []
@@ -162,11 +170,17 @@ def _trial_failure(actions: Sequence[ActionReport], failed: Sequence[ActionRepor
         run.append(action)
     if run:
         runs.append(run)
+    picks = []
     for run in runs:
         explained = [a for a in run if a.verdict != UNKNOWN_FAILURE]
         if explained:
             # ties: the earliest (max keeps the first)
-            return max(explained, key=lambda a: ((a.name, a.start) in checked, _named_score(a)))
+            picks.append(max(explained, key=lambda a: ((a.name, a.start) in checked, _named_score(a))))
+    if picks:
+        first = picks[0]
+        if (first.name, first.start) not in checked and first.verdict not in lasting:
+            return next((p for p in picks[1:] if (p.name, p.start) in checked and p.verdict in lasting), first)
+        return first
     return min(failed, key=lambda a: a.onset if a.onset is not None else a.end)
 
 
@@ -691,7 +705,8 @@ class Monitor:
         unmonitored = [a for a in self._actions if a.verdict == UNMONITORED]
         verdict, failed_action, onset = NOMINAL, None, None
         if failed:
-            first = _trial_failure(self._actions, failed, frozenset(self._checked))
+            first = _trial_failure(self._actions, failed, frozenset(self._checked),
+                                   frozenset(m.name for m in self.task.failure_modes if m.persists))
             verdict, failed_action, onset, confidence = first.verdict, first.name, first.onset, first.confidence
             summary = (f"Failed: {first.verdict} during '{first.name}'"
                        + (f" at {first.onset:.2f} s" if first.onset is not None else "") + ". "
