@@ -256,3 +256,22 @@ def test_a_later_lasting_failure_backed_by_an_expectation_names_the_trial_over_a
     assert _trial_failure(actions, failed, checked, lasting | {"external_push"}) is approach
     # a later lasting failure on motion alone does not outrank it
     assert _trial_failure(actions, failed, frozenset(), lasting) is approach
+
+
+# -- the learned identifier learns from the failed action the labels point to -----------------------------------
+def test_fit_learns_from_the_failed_action_where_the_labelled_failure_is() -> None:
+    from types import SimpleNamespace
+
+    from taskmon.pipeline.identify import _labelled_evidence
+    from taskmon.trial.trial import Labels
+
+    times = np.arange(60) * DT
+    trial = Trial(name="t", frame_times=times, labels=Labels(outcome=1, outcome_name="book_falls",
+                                                            anomalies=[(35, 59)]))
+    early, late = {"sig:unexpected_motion:shelf": 1.0}, {"sig:book_in_view": 1.0}
+    # a motion alarm in the approach (0.5-1.5 s), then the fall in the retract (3.0-5.9 s; labelled from 3.5 s)
+    monitor = SimpleNamespace(failed_evidence=[("approach", early), ("retract", late)],
+                              failed_spans=[(0.5, 1.5), (3.0, 5.9)])
+    assert _labelled_evidence(trial, monitor) is late
+    trial.labels.anomalies = []  # no onset labelled: the first failed action
+    assert _labelled_evidence(trial, monitor) is early

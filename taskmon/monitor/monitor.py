@@ -287,6 +287,8 @@ class Monitor:
         self._expectation_names = self.task.expectation_names()
         #: (action, evidence features) of each failed action: what fit trains the learned identifier on
         self.failed_evidence: list[tuple[str, dict[str, float]]] = []
+        #: (start, end) of each failed action of ``failed_evidence`` (fit picks the one the labels point to)
+        self.failed_spans: list[tuple[float, float]] = []
         self._lasting: Lasting | None = None  # a confirmed failure whose effect lasts (FailureMode.persists)
         self._lasting_key: tuple[Any, ...] | None = None  # the action it was confirmed in
         self._reportable: dict[str, frozenset[str]] = {}  # per detector: the check names it can report
@@ -659,6 +661,7 @@ class Monitor:
                 self._checked.add((report.name, report.start))
         if tally.failed and tally.consequence is None and len(self.failed_evidence) < self.max_actions:
             self.failed_evidence.append((report.name, dict(tally.verdict().features)))
+            self.failed_spans.append((report.start, report.end))
         if self._lasting_key is not None and self._lasting_key == self._current_key_of(tally):
             self._lasting = self._lasting_key = None  # decided again on all of the action's evidence below
         if self._lasting is None and report.verdict not in (NOMINAL, UNMONITORED, UNKNOWN_FAILURE):

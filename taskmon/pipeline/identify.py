@@ -4,7 +4,11 @@ After the detectors are fitted and calibrated, the labelled trials of the
 training and validation splits are monitored with them:
 
 - each labelled failure trial gives one example for the learned identifier:
-  the evidence of its first failed action and its labelled failure mode
+  the evidence of the failed action its labels point to (the first one that
+  ends after the labelled onset; the first failed action when the labels give
+  no onset or none ends after it) and its labelled failure mode. An alarm
+  before the failure (a motion anomaly in the approach of a trial whose book
+  falls in the retract) is not what the mode looks like
   (:func:`taskmon.monitor.learned.fit_identifier`); with fewer than two modes
   labelled there is nothing to learn and the symbolic ranking names every mode;
 - every trial of the validation split gives one (raw confidence, verdict
@@ -53,6 +57,17 @@ def _monitor(task: TaskModel, detectors: Sequence[Detector], trial: Trial, durat
     return run_monitor(monitor, trial), monitor
 
 
+def _labelled_evidence(trial: Trial, monitor: Monitor) -> dict[str, float]:
+    """The evidence of the failed action the trial's labels point to (see the module docstring)."""
+    mask = trial.labels.frame_mask(trial.n_frames) if trial.n_frames else None
+    if mask is not None and mask.any():
+        onset = float(trial.frame_times[int(mask.argmax())])
+        for (_, features), (_, end) in zip(monitor.failed_evidence, monitor.failed_spans):
+            if end > onset:
+                return features
+    return monitor.failed_evidence[0][1]
+
+
 def learn_identification(task: TaskModel, detectors: Sequence[Detector], labelled: Sequence[Trial],
                          held_out: Sequence[Trial], durations: Mapping[int, float]) -> tuple[Identification,
                                                                                              dict[str, Any]]:
@@ -63,7 +78,7 @@ def learn_identification(task: TaskModel, detectors: Sequence[Detector], labelle
     for trial in failures:
         _, monitor = _monitor(task, detectors, trial, durations, None)
         if monitor.failed_evidence:
-            samples.append((monitor.failed_evidence[0][1], str(truth_of(trial))))
+            samples.append((_labelled_evidence(trial, monitor), str(truth_of(trial))))
     identifier = fit_identifier(samples)
     identification = Identification(identifier=identifier)
     raw: list[float] = []
