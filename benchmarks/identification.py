@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-TASKS = ("bookshelf_place", "handover_r2h", "handover_h2r", "armbench_pick_place")
+TASKS = ("bookshelf_place", "handover_r2h", "handover_h2r", "armbench_pick_place", "tabletop_bin_place")
 
 
 def taskmon(*args: str) -> None:

@@ -275,3 +275,19 @@ def test_fit_learns_from_the_failed_action_where_the_labelled_failure_is() -> No
     assert _labelled_evidence(trial, monitor) is late
     trial.labels.anomalies = []  # no onset labelled: the first failed action
     assert _labelled_evidence(trial, monitor) is early
+
+
+def test_an_alarm_run_on_motion_alone_is_named_where_it_began() -> None:
+    from taskmon.monitor.monitor import _trial_failure
+    from taskmon.report.model import ActionReport, ModeCandidate
+
+    def action(name, start, verdict, score):
+        return ActionReport(id=0, name=name, start=start, end=start + 0.5, start_frame=0, end_frame=1,
+                            verdict=verdict, confidence=0.8, candidates=[ModeCandidate(name=verdict, score=score,
+                                                                                      reason="...")])
+
+    # a push in the approach; the place still sees the sway and its image motion scores higher as an occlusion
+    approach, place = action("approach", 1.0, "external_push", 0.8), action("place", 1.9, "camera_occluded", 1.2)
+    assert _trial_failure([approach, place], [approach, place]) is approach
+    # where an expectation backs a later action of the run, that one
+    assert _trial_failure([approach, place], [approach, place], frozenset({("place", 1.9)})) is place

@@ -145,12 +145,13 @@ def _trial_failure(actions: Sequence[ActionReport], failed: Sequence[ActionRepor
 
     The earliest failure a failure mode explains (an unexplained alarm names
     the trial only when nothing else does). An alarm that runs on through
-    consecutive failed actions is one failure: it is named where its evidence
-    is strongest (a book that tips at the end of the release and falls in the
-    retract is a fall, not the motion anomaly the release saw first): first
-    where a violated expectation of the task model backs the named mode
-    (``checked``: the (name, start) of those actions) rather than motion or
-    detector scores alone, then by the named mode's score.
+    consecutive failed actions is one failure: it is named where a violated
+    expectation of the task model backs the named mode (``checked``: the
+    (name, start) of those actions; a book that tips at the end of the release
+    and falls in the retract is a fall, not the motion anomaly the release saw
+    first), by the named mode's score among those; when none does, where it
+    began (a push in the approach whose sway the place still sees is a push,
+    however the place's motion scores).
 
     A passing failure (its mode not in ``lasting``) named on motion or detector
     scores alone leaves the world as it was; when a later alarm run names a
@@ -175,7 +176,9 @@ def _trial_failure(actions: Sequence[ActionReport], failed: Sequence[ActionRepor
         explained = [a for a in run if a.verdict != UNKNOWN_FAILURE]
         if explained:
             # ties: the earliest (max keeps the first)
-            picks.append(max(explained, key=lambda a: ((a.name, a.start) in checked, _named_score(a))))
+            backed = [a for a in explained if (a.name, a.start) in checked]
+            # where an expectation backs it, by score; on motion or detector scores alone, where it began
+            picks.append(max(backed, key=_named_score) if backed else explained[0])
     if picks:
         first = picks[0]
         if (first.name, first.start) not in checked and first.verdict not in lasting:
