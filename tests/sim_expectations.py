@@ -44,6 +44,9 @@ def violated(task: TaskModel, trial: Trial) -> set[str]:
         for exp in action.signal_expectations:
             values = signal_values(trial, exp.signal)[start:end + 1]
             times = t[start:end + 1] - t0
+            if exp.relative_to is not None:  # against the first reading after after_s
+                reference = values[int(np.argmax(times >= exp.after_s))]
+                values = values / reference if exp.change == "ratio" else values - reference
             ok = np.ones(len(values), bool)
             if exp.above is not None:
                 ok &= values > exp.above
