@@ -70,17 +70,17 @@ actions:
         above: -0.25
         below: 0.25
         description: The book stays in the gripper until it is released.
+      - name: lateral_contact
+        signal: wrench.fy
+        above: -2.5
+        below: 2.5
+        description: No sideways force on the book (it slides into the gap without pushing other books).
       - name: book_in_gripper
         object: book
         predicate: near
         to: end_effector
         within_px: 10
         description: The book is still in the gripper while it is pushed into the gap.
-      - name: lateral_contact
-        signal: wrench.fy
-        above: -2.5
-        below: 2.5
-        description: No sideways force on the book (it slides into the gap without pushing other books).
   - id: 2
     name: release
     description: Open the gripper, leaving the book on the board.
