@@ -139,17 +139,26 @@ def _named_score(action: ActionReport) -> float:
 
 
 def _trial_failure(actions: Sequence[ActionReport], failed: Sequence[ActionReport],
-                   checked: frozenset[tuple[str, float]] = frozenset()) -> ActionReport:
+                   checked: frozenset[tuple[str, float]] = frozenset(),
+                   lasting: frozenset[str] = frozenset()) -> ActionReport:
     """The failed action that names the trial.
 
     The earliest failure a failure mode explains (an unexplained alarm names
     the trial only when nothing else does). An alarm that runs on through
-    consecutive failed actions is one failure: it is named where its evidence
-    is strongest (a book that tips at the end of the release and falls in the
-    retract is a fall, not the motion anomaly the release saw first): first
-    where a violated expectation of the task model backs the named mode
-    (``checked``: the (name, start) of those actions) rather than motion or
-    detector scores alone, then by the named mode's score.
+    consecutive failed actions is one failure: it is named where a violated
+    expectation of the task model backs the named mode (``checked``: the
+    (name, start) of those actions; a book that tips at the end of the release
+    and falls in the retract is a fall, not the motion anomaly the release saw
+    first), by the named mode's score among those; when none does, where it
+    began (a push in the approach whose sway the place still sees is a push,
+    however the place's motion scores).
+
+    A passing failure (its mode not in ``lasting``) named on motion or detector
+    scores alone leaves the world as it was; when a later alarm run names a
+    lasting mode (``persists: true``) that a violated expectation backs, that
+    one names the trial: it is what went wrong for good (a book that falls in
+    the retract after a motion alarm in the approach). The earlier one stays
+    in the report as its action's verdict.
     """
     runs: list[list[ActionReport]] = []
     run: list[ActionReport] = []
@@ -162,11 +171,19 @@ def _trial_failure(actions: Sequence[ActionReport], failed: Sequence[ActionRepor
         run.append(action)
     if run:
         runs.append(run)
+    picks = []
     for run in runs:
         explained = [a for a in run if a.verdict != UNKNOWN_FAILURE]
         if explained:
             # ties: the earliest (max keeps the first)
-            return max(explained, key=lambda a: ((a.name, a.start) in checked, _named_score(a)))
+            backed = [a for a in explained if (a.name, a.start) in checked]
+            # where an expectation backs it, by score; on motion or detector scores alone, where it began
+            picks.append(max(backed, key=_named_score) if backed else explained[0])
+    if picks:
+        first = picks[0]
+        if (first.name, first.start) not in checked and first.verdict not in lasting:
+            return next((p for p in picks[1:] if (p.name, p.start) in checked and p.verdict in lasting), first)
+        return first
     return min(failed, key=lambda a: a.onset if a.onset is not None else a.end)
 
 
@@ -273,6 +290,8 @@ class Monitor:
         self._expectation_names = self.task.expectation_names()
         #: (action, evidence features) of each failed action: what fit trains the learned identifier on
         self.failed_evidence: list[tuple[str, dict[str, float]]] = []
+        #: (start, end) of each failed action of ``failed_evidence`` (fit picks the one the labels point to)
+        self.failed_spans: list[tuple[float, float]] = []
         self._lasting: Lasting | None = None  # a confirmed failure whose effect lasts (FailureMode.persists)
         self._lasting_key: tuple[Any, ...] | None = None  # the action it was confirmed in
         self._reportable: dict[str, frozenset[str]] = {}  # per detector: the check names it can report
@@ -645,6 +664,7 @@ class Monitor:
                 self._checked.add((report.name, report.start))
         if tally.failed and tally.consequence is None and len(self.failed_evidence) < self.max_actions:
             self.failed_evidence.append((report.name, dict(tally.verdict().features)))
+            self.failed_spans.append((report.start, report.end))
         if self._lasting_key is not None and self._lasting_key == self._current_key_of(tally):
             self._lasting = self._lasting_key = None  # decided again on all of the action's evidence below
         if self._lasting is None and report.verdict not in (NOMINAL, UNMONITORED, UNKNOWN_FAILURE):
@@ -691,7 +711,8 @@ class Monitor:
         unmonitored = [a for a in self._actions if a.verdict == UNMONITORED]
         verdict, failed_action, onset = NOMINAL, None, None
         if failed:
-            first = _trial_failure(self._actions, failed, frozenset(self._checked))
+            first = _trial_failure(self._actions, failed, frozenset(self._checked),
+                                   frozenset(m.name for m in self.task.failure_modes if m.persists))
             verdict, failed_action, onset, confidence = first.verdict, first.name, first.onset, first.confidence
             summary = (f"Failed: {first.verdict} during '{first.name}'"
                        + (f" at {first.onset:.2f} s" if first.onset is not None else "") + ". "
