@@ -234,6 +234,19 @@ def test_the_learned_identifier_does_not_overrule_clear_symbolic_evidence() -> N
     assert identifier.choose(features, ranked(1.0, ("load_kept",)))[0] is decon
 
 
+
+def test_the_learned_identifier_leaves_an_unexplained_alarm_unexplained() -> None:
+    """tabletop_bin_place seed 8117: a motion alarm in 'grasp' whose only candidate, grasp_missed, is contradicted
+    ('item_grasped' held) scores 0 and the task model leaves it unknown_failure; the learned model, which saw
+    grasp_missed's examples in 'grasp', must not pin it on that mode (it then persisted and hid the collision)."""
+    identifier = LearnedIdentifier(["grasp_missed", "collision"], ["action:grasp"], np.array([[4.0, 0.0], [0.0, 0.0]]))
+    missed, bump = mode("grasp_missed", 1), mode("collision", 2)
+    contradicted = Candidate(missed, 0.0, 1.5, ("motion_expectation",), ("item_grasped",), "signature", "")
+    assert identifier.choose({"action:grasp": 1.0}, [contradicted]) is None
+    # with evidence for a mode the task model does not contradict, the learned model still decides close calls
+    backed = Candidate(bump, 1.0, 1.5, ("motion_expectation",), (), "signature", "")
+    assert identifier.choose({"action:grasp": 1.0}, [backed, contradicted])[0] is bump
+
 # -- the trial's verdict: a lasting failure an expectation backs outranks an earlier passing one on motion alone ----
 def test_a_later_lasting_failure_backed_by_an_expectation_names_the_trial_over_an_earlier_motion_alarm() -> None:
     from taskmon.monitor.monitor import _trial_failure

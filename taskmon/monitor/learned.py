@@ -100,13 +100,20 @@ class LearnedIdentifier:
 
         The symbolic top stays when it is a mode without training examples
         (the learned model cannot speak for it) or when nothing it knows is
-        possible here.
+        possible here; a mode with no evidence or contradicted by a check that
+        held (score 0) is never picked, so an alarm the task model leaves
+        unexplained stays ``unknown_failure``.
         """
         if not ranked:
             return None
         top = ranked[0]
         if top.how == "hint" or (top.score > 0 and top.mode.name not in self.modes):
             return None  # a detector's own verdict, or evidence for a mode the model never saw, stands
+        # only modes the task model finds evidence for and no held check contradicts: a few labelled examples
+        # choose between explanations, they never pin an alarm the task model leaves unexplained on a mode
+        ranked = [c for c in ranked if c.score > 0]
+        if not ranked:
+            return None
         probs = self.probabilities(features, [c.mode.name for c in ranked])
         if not probs:
             return None
