@@ -12,6 +12,11 @@ recall and trial FPR of each and the AUC difference (issue 16: within 0.05, draf
     python benchmarks/init_vs_bundled.py --json out.json --keep /tmp/init_vs_bundled
     python benchmarks/init_vs_bundled.py --task tabletop_bin_place --seed 602 --heldout-nominal 60
 
+``--labelled-share S`` moves that share of each failure mode's test trials into the ``val`` split (as
+``benchmarks/identification.py`` does): the user who has labelled a few failures. ``init`` then drafts a
+failure mode per outcome from them (with ``persists`` from the labels), and both YAMLs' ``fit`` learns an
+identifier from them; both are evaluated on the smaller test split.
+
 ``--heldout-nominal N`` also simulates N nominal trials (another seed) that neither YAML was fitted on and
 evaluates both YAMLs' models on them: a test split holds only a handful of nominal trials (8 of 60), too few to
 tell a 5 % trial FPR from 12 %; the held-out rate comes with its 95 % upper bound.
@@ -57,14 +62,21 @@ def heldout_fpr(yaml: str, models: Path, heldout: Path, out: Path) -> dict[str, 
             "heldout_fpr_upper_95": fpr_upper_bound(alarmed, n)}
 
 
-def run_task(task: str, n: int, seed: int, size: str, work: Path, heldout_nominal: int = 0) -> dict[str, object]:
+def run_task(task: str, n: int, seed: int, size: str, work: Path, heldout_nominal: int = 0,
+             labelled_share: float = 0.0) -> dict[str, object]:
     data = work / f"{task}_data"
     taskmon("simulate", "--task", task, "--trials", str(n), "--seed", str(seed), "--size", size,
             "--out", str(data), "--force")
+    if labelled_share:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from identification import label_failures_for_fit
+
+        (data.parent / "labelled_failures.json").unlink(missing_ok=True)  # its marker: shared by the tasks here
+        label_failures_for_fit(data, labelled_share, seed)
     draft = work / f"{task}_draft.yaml"
     taskmon("init", "--trials", str(data), "--task-name", f"{task}_draft", "--out", str(draft), "--force")
     taskmon("validate", str(draft), "--trials", str(data))
-    out: dict[str, object] = {"task": task, "trials": n, "seed": seed, "size": size}
+    out: dict[str, object] = {"task": task, "trials": n, "seed": seed, "size": size, "labelled_share": labelled_share}
     heldout = work / f"{task}_heldout_nominal"
     if heldout_nominal:
         taskmon("simulate", "--task", task, "--trials", str(heldout_nominal), "--seed", str(seed + 10_000), "--size",
@@ -90,6 +102,8 @@ def main() -> int:
     parser.add_argument("--size", default="160x120")
     parser.add_argument("--heldout-nominal", type=int, default=0, metavar="N",
                         help="also evaluate both on N nominal trials of another seed (trial FPR with more trials)")
+    parser.add_argument("--labelled-share", type=float, default=0.0, metavar="S",
+                        help="move this share of each mode's failed test trials into val (labelled failures)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     parser.add_argument("--keep", type=Path, default=None, help="work in this folder and keep it")
     args = parser.parse_args()
@@ -99,7 +113,8 @@ def main() -> int:
         work = args.keep or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
         for task in tasks:
-            results.append(run_task(task, args.trials, args.seed, args.size, work, args.heldout_nominal))
+            results.append(run_task(task, args.trials, args.seed, args.size, work, args.heldout_nominal,
+                                    args.labelled_share))
     print(f"{'task':<22}{'yaml':<9}{'AUC-ROC':>8}{'recall':>8}{'FPR':>7}{'held-out FPR (95% bound)':>28}")
     ok = True
     for r in results:
