@@ -42,7 +42,9 @@ each of ``--fusion-methods`` (default both: ``tail``, what ``taskmon fit``
 does, and ``common``, the single common factor it did before), on the same
 scores, so before and after are compared in one run. Every raw score the
 metrics come from is kept in OUT/TASK/scores.json; ``--from-scores``
-recomputes the metrics from it without simulating, fitting or scoring.
+recomputes the metrics from it without simulating, fitting or scoring: each
+learned detector's own trial-mode calibration too (from the calibration
+scores it kept, with the current code), then the fused calibrations.
 
 Results land in OUT/calibration.json; a table is printed.
 """
@@ -59,7 +61,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taskmon.detectors.contract import TrialScores
+from taskmon.detectors.contract import TrialScores, frame_calibration, trial_calibration
 from taskmon.detectors.score import Calibration, fpr_upper_bound, windowed_max
 from taskmon.features.store import shared_features
 from taskmon.metrics.anomaly import auc_roc
@@ -210,6 +212,8 @@ def evaluate_task(saved: dict, methods: list[str]) -> dict:
     for d in detectors:
         d.calibration_scores = kept.get(d.instance_name, [])
         entry = result["detectors"][d.instance_name]
+        if d.calibration_scores:
+            recalibrate(d, cals, modes, targets, window, entry)
         for mode in modes:
             flags = [alarms(row[d.instance_name], cals[mode][d.instance_name], d.per_action_thresholds, window)
                      for row in scores]
@@ -244,6 +248,28 @@ def evaluate_task(saved: dict, methods: list[str]) -> dict:
                                                                                       nan=-np.inf)), 4)
         result["fused"][label] = entry
     return result
+
+
+def recalibrate(d, cals: dict, modes: list, targets: list, window: float, entry: dict) -> None:
+    """A learned detector's own trial-mode calibrations again, from its saved calibration scores, with this code.
+
+    The scores are those ``Detector.calibrate`` kept (out of fold where it folded), so the frame quantile and the
+    trial level are what ``taskmon fit`` would compute now. The order statistic's level is checked against the
+    level the saved run chose (the same rule before the tail model): a mismatch means the scores are not those.
+    """
+    for mode, target in zip(modes, targets):
+        saved = cals[mode].get(d.instance_name)
+        if target is None or saved is None:
+            continue
+        frame = frame_calibration(d.calibration_scores, saved.target_fpr, d.per_action_thresholds)
+        new = trial_calibration(frame, d.calibration_scores, target, d.per_action_thresholds, window, d.instance_name)
+        order = new.trial.order_level if new.trial.order_level is not None else new.trial.level
+        if saved.trial is not None and abs(order - saved.trial.level) > 1e-6 * max(abs(saved.trial.level), 1.0):
+            print(f"warning: {d.instance_name} {mode}: the order statistic from the saved scores ({order:.6g}) is not "
+                  f"the saved level ({saved.trial.level:.6g})", file=sys.stderr)
+        entry[f"trial level {mode}"] = {**new.trial.to_json(), "saved_level": None if saved.trial is None
+                                        else saved.trial.level}
+        cals[mode][d.instance_name] = new
 
 
 def saved_fused_scores(chosen, kept: dict, fixed: dict) -> FusedScores:

@@ -173,10 +173,16 @@ def test_fused_calibration_warns_when_every_detector_rests_on_its_largest_calibr
         d.fit(train)
         d.calibrate(calibration, target_trial_fpr=0.05)
         assert d.calibration.trial.resolved and d.calibration.trial.allowed_alarms == 0
+    own = {d.instance_name: d.calibration.default.threshold for d in detectors}
     summary = calibrate_fusion(task, detectors, calibration, 0.05, 0.0, method="common")
-    assert summary["allowed_alarms"] == 0 and summary["level"] == pytest.approx(1.0, abs=0.05)
-    assert "cannot show how their false alarms add up" in summary["warning"]
-    assert "give 39 or more nominal calibration trials" in summary["warning"]
+    # the common factor no longer rests on the order statistic of 20 fused maxima alone (0 alarms allowed: each
+    # detector just above its own largest, the union quiet by construction): a tail model of the fused maxima is
+    # asked too, and the common level is the higher of the two, so the union is held, not left to add up
+    assert summary["allowed_alarms"] == 0 and summary["tail"] is not None and summary["tail"]["trials"] == 20
+    assert summary["level"] >= summary["order_level"] and summary["alarmed"] == 0
+    assert "cannot show how their false alarms add up" not in summary.get("warning", "")
+    assert all(d.calibration.default.threshold >= own[d.instance_name] - 1e-9 for d in detectors) or \
+        summary["level_method"] == "order"
     for d in detectors:  # the default (tail) method moves each above its own largest maximum: the union's share
         d.calibrate(calibration, target_trial_fpr=0.05)
     tail = calibrate_fusion(task, detectors, calibration, 0.05, 0.0)

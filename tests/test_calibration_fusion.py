@@ -77,11 +77,12 @@ def quiet(caplog):
 @pytest.mark.parametrize("n,target,rho,fits", [(30, 0.05, 0.0, 40), (15, 0.01, 0.0, 40), (34, 0.05, 0.6, 20)])
 def test_union_of_three_learned_detectors_meets_the_target_on_fresh_trials(n: int, target: float, rho: float,
                                                                            fits: int) -> None:
-    # each detector alone sits just above its largest calibration maximum (0 alarms allowed), so a common factor
-    # fitted to the same trials stays at 1 and the detectors' false alarms add up on new trials
+    # each detector alone sits at its own trial level (0 alarms allowed: its largest calibration maximum or its own
+    # tail model's level at the target); one common factor, even read off a tail model of the union's maxima, lets
+    # the detectors' false alarms add up on new trials (9.4 % and 8.4 % before the single-detector tail rule)
     common, _ = mean_fused_fpr("common", n, target, rho, fits=fits, seed=11)
     tail, summaries = mean_fused_fpr("tail", n, target, rho, fits=fits, seed=11)
-    assert common > 1.5 * target
+    assert common > 1.2 * target and common > tail
     assert 0.3 * target <= tail <= 1.2 * target, (common, tail)
     s = summaries[0]
     assert s["method"] == "tail" and s["trials"] == n and s["alarmed"] == s["allowed_alarms"] == 0

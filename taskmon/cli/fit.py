@@ -62,7 +62,10 @@ def calibration_words(info: dict) -> str:
     oof = f", {info['out_of_fold']} out of fold" if info.get("out_of_fold") else ""
     return (f"trial threshold {info['threshold']:.4g} on {info['trials']} nominal trials{oof}: "
             f"{info['alarmed']} alarm (target {info['target_trial_fpr']:g}, 95% upper bound "
-            f"{info['fpr_upper_95']:.2g}){'' if info.get('resolved') else ', target not resolved'}")
+            f"{info['fpr_upper_95']:.2g}){'' if info.get('resolved') else ', target not resolved'}"
+            + (f"; set by a {info['tail'].get('tail', 'tail')} tail model at {info['level'] / info['order_level']:.2f}"
+               f" times the order statistic" if info.get("method") == "tail" and info.get("tail")
+               and info.get("order_level") else ""))
 
 
 def run(args: argparse.Namespace) -> int:

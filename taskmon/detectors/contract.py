@@ -29,6 +29,7 @@ from taskmon.detectors.fitted import fit_detector
 from taskmon.detectors.frames import FrameContext, needs_frames, replay_trial
 from taskmon.detectors.score import (
     DEFAULT_TARGET_FPR,
+    EMPIRICAL_ALARMS,
     Calibration,
     DetectorScore,
     Score,
@@ -38,6 +39,7 @@ from taskmon.detectors.score import (
     allowed_alarms,
     fpr_upper_bound,
     needed_trials,
+    tail_level,
     trial_level,
     windowed_max,
 )
@@ -399,10 +401,16 @@ def trial_maxima(scored: Sequence[TrialScores], calibration: Calibration, per_ac
 
 def resolve_trial_level(maxima: np.ndarray, target_trial_fpr: float, window_s: float, what: str,
                         out_of_fold: int = 0, allowed: int | None = None,
-                        resolved: bool | None = None) -> TrialLevel:
+                        resolved: bool | None = None, tail_p: float | None = None) -> TrialLevel:
     """The level that meets ``target_trial_fpr`` on these trial maxima, with its uncertainty and warning.
 
-    A maximum of -inf (a trial too short for the window) counts as a quiet trial; NaN (no opinion) is left out.
+    The order statistic (:func:`trial_level`); when fewer than
+    :data:`EMPIRICAL_ALARMS` calibration alarms are allowed, the level is the
+    higher of that and a tail model's predictive level at ``tail_p`` (default
+    the target; :func:`tail_level`: log-normal and Gumbel fitted to the
+    maxima), since one order statistic of a few tens of maxima scatters as
+    much as the rate it aims at. A maximum of -inf (a trial too short for the
+    window) counts as a quiet trial; NaN (no opinion) is left out.
     """
     finite = np.asarray(maxima, dtype=np.float64)
     n = int(np.sum(np.isfinite(finite) | np.isneginf(finite)))
@@ -413,20 +421,43 @@ def resolve_trial_level(maxima: np.ndarray, target_trial_fpr: float, window_s: f
     level, allowed, resolved = trial_level(np.where(np.isneginf(finite), floor, finite), target_trial_fpr, allowed,
                                            resolved)
     level = max(level, 1e-6)
+    order_level, method, tail, tail_record, extrapolated = None, "order", None, None, False
+    p = float(target_trial_fpr if tail_p is None else tail_p)
+    if n and allowed < EMPIRICAL_ALARMS and p > 0:
+        order_level = level
+        tail = tail_level(finite, p, allowed)
+        if tail is not None:
+            tail_record = {**tail.to_json(), "tail_p": round(p, 6)}
+            extrapolated = p < 1.0 / (n + 1)
+            if not tail.own_floor and tail.level > level:  # floored: the order statistic decides, as it was
+                level, method = tail.level, "tail"
     alarmed = int(np.sum(finite[np.isfinite(finite)] >= level))
-    warning = None
+    warnings = []
+    largest = float(np.max(finite[np.isfinite(finite)])) if np.isfinite(finite).any() else float("nan")
+    said = (f"the threshold extrapolates a {tail.tail} tail of their maxima to tail probability {p:.2g} (level "
+            f"{level:.3g}, {level / largest:.2f} times the largest nominal maximum), so the target rests on the "
+            f"model more than on the trials") if tail is not None and method == "tail" and largest > 0 else None
     if n == 0:
-        warning = f"{what}: no nominal trial gave a score; the threshold is left at its frame quantile"
+        warnings.append(f"{what}: no nominal trial gave a score; the threshold is left at its frame quantile")
     elif not resolved:
         needed = needed_trials(target_trial_fpr)
-        warning = (f"{what}: a trial false-alarm rate of {target_trial_fpr:g} cannot be resolved with {n} nominal "
-                   f"calibration trials" + (f" ({needed} or more are needed)" if needed else "")
-                   + f"; the threshold is above the largest nominal maximum, which a new nominal trial exceeds "
-                     f"with probability about {1.0 / (n + 1):.2g} (95% upper bound {fpr_upper_bound(0, n):.2g})")
+        warnings.append(f"{what}: a trial false-alarm rate of {target_trial_fpr:g} cannot be resolved with {n} "
+                        f"nominal calibration trials" + (f" ({needed} or more are needed)" if needed else "")
+                        + ("; " + said if said else
+                           f"; the threshold is above the largest nominal maximum, which a new nominal trial exceeds "
+                           f"with probability about {1.0 / (n + 1):.2g} (95% upper bound {fpr_upper_bound(0, n):.2g})"))
+    elif extrapolated and said:
+        warnings.append(f"{what}: with {n} nominal calibration trials {said}")
+    if tail is not None and method == "tail" and tail.largest_tail_p < 0.05 / n:
+        warnings.append(f"{what}: the largest nominal trial maximum lies further out than a log-normal tail fitted to "
+                        f"{n} trials puts it (tail probability {tail.largest_tail_p:.2g}); false alarms on new trials "
+                        f"may exceed the model's")
     return TrialLevel(target_trial_fpr=float(target_trial_fpr), trials=n, level=float(level),
                       allowed_alarms=allowed, alarmed=alarmed, resolved=resolved,
                       fpr_upper_95=round(fpr_upper_bound(alarmed, n), 4) if n else 1.0,
-                      out_of_fold=out_of_fold, window_s=float(window_s), warning=warning)
+                      out_of_fold=out_of_fold, window_s=float(window_s), warning="; ".join(warnings) or None,
+                      method=method, order_level=None if order_level is None else float(order_level),
+                      tail=tail_record, extrapolated=extrapolated)
 
 
 def trial_calibration(calibration: Calibration, scored: Sequence[TrialScores], target_trial_fpr: float,

@@ -10,7 +10,10 @@ Two calibration modes (docs/monitor.md): ``frame`` puts the threshold at a
 quantile of nominal frame scores; ``trial`` then scales it so that at most
 ``target_trial_fpr`` of the nominal calibration trials would raise an alarm
 anywhere (:func:`trial_level`, on the maximum over each trial of the
-windowed score, :func:`windowed_max`).
+windowed score, :func:`windowed_max`). When the target allows fewer than
+:data:`EMPIRICAL_ALARMS` calibration alarms, that order statistic is not
+trusted alone: the level is at least a tail model's predictive level
+(:func:`tail_level`: a log-normal and a Gumbel fitted to the maxima).
 """
 
 from __future__ import annotations
@@ -28,6 +31,16 @@ DEFAULT_TARGET_FPR = 0.01
 
 #: How a threshold is chosen: a quantile of nominal frame scores, or a trial-level false-alarm rate.
 CALIBRATION_MODES = ("frame", "trial")
+
+#: Calibration alarms a trial-level target must allow (``floor(target * (n + 1)) - 1``) before the order
+#: statistic of the trial maxima alone sets a threshold. With k allowed alarms, the rate at which a new nominal
+#: trial exceeds a level just above the (k + 1)-th largest of n maxima is Beta(k + 1, n - k) distributed: mean
+#: (k + 1) / (n + 1), relative spread about 1 / sqrt(k + 1), so one fit's rate scatters by 100 % around the target
+#: at k = 0 and by 41 % from k = 5 (100 trials at 5 %, 500 at 1 %). Below that, a tail model fitted to the maxima
+#: (:func:`tail_level`) also sets a floor, for a single detector's own threshold
+#: (:func:`taskmon.detectors.contract.resolve_trial_level`) as for the fused alarm
+#: (:func:`taskmon.pipeline.calibration.calibrate_fusion`).
+EMPIRICAL_ALARMS = 5
 
 #: Old dictionary keys of Score.details and the ScoreDetails field each one fills.
 _FIELD_OF_KEY = {"violations": "violations", "expectations": "violations", "expectation": "check",
@@ -210,6 +223,12 @@ class TrialLevel:
     out_of_fold: int = 0  # of ``trials``, how many were scored out of fold
     window_s: float = 0.0  # the persistence window the maxima were taken over (fusion.min_duration_s)
     warning: str | None = None
+    #: ``order``: the order statistic of the trial maxima set the level; ``tail``: the tail model's predictive
+    #: level was higher (fewer than EMPIRICAL_ALARMS allowed alarms, :func:`tail_level`).
+    method: str = "order"
+    order_level: float | None = None  # the order statistic's level (None: the tail model was not asked)
+    tail: dict[str, Any] | None = None  # the tail model (TailLevel.to_json plus ``tail_p``), when one was fitted
+    extrapolated: bool = False  # the tail probability lies below 1 / (n + 1): beyond what the trials can show
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -535,3 +554,53 @@ def gumbel_level(maxima: np.ndarray, tail_p: float) -> float | None:
     values = np.where(np.isfinite(values), values, finite.min())
     spread = max(float(values.std(ddof=1)), 1e-6)
     return float(values.mean() + spread * gumbel_pivot(len(values), round(float(tail_p), 12)))
+
+
+@dataclass
+class TailLevel:
+    """A tail model's threshold on nominal trial maxima: the higher of two predictive levels, and the floor."""
+
+    level: float  # the threshold (on the maxima's scale): the higher model level, or the order-statistic floor
+    fit: TailFit  # the log-normal (its mu, sigma and the trials it rests on)
+    lognormal_level: float
+    gumbel_level: float | None
+    tail_p: float  # the tail probability both levels were read at
+    own_floor: bool  # the order statistic of the allowed alarms was higher than both models
+    largest_tail_p: float  # the log-normal's predictive probability of the largest maximum (small: heavier tail)
+
+    @property
+    def tail(self) -> str:
+        return "gumbel" if self.gumbel_level is not None and self.gumbel_level > self.lognormal_level else "log-normal"
+
+    def to_json(self) -> dict[str, Any]:
+        return {**self.fit.to_json(), "lognormal_level": round(self.lognormal_level, 6),
+                "gumbel_level": None if self.gumbel_level is None else round(self.gumbel_level, 6),
+                "tail": self.tail, "level": round(self.level, 6), "own_floor": self.own_floor,
+                "largest_tail_p": round(self.largest_tail_p, 6)}
+
+
+def tail_level(maxima: np.ndarray, tail_p: float, room: int) -> TailLevel | None:
+    """The level a new nominal trial's maximum exceeds with probability ``tail_p``, from a tail model of ``maxima``.
+
+    The higher of two predictive quantiles of the trials' (windowed) maxima: a
+    log-normal of their upper part (:func:`lognormal_tail`, Student t) and a
+    Gumbel of the maxima themselves (:func:`gumbel_level`), the classical law of
+    maxima of light-tailed scores, whose log is still right-skewed where the
+    log-normal would understate the tail; never below the order statistic that
+    lets ``room`` of the trials alarm (the trials show that much). None when
+    fewer than 3 maxima are above 0 (no tail is fitted). Used for one
+    detector's own trial threshold and, per detector, for the fused alarm.
+    """
+    values = np.asarray(maxima, dtype=np.float64)
+    fit = lognormal_tail(values)
+    if fit is None:
+        return None
+    lognormal = fit.level(tail_p)
+    gumbel = gumbel_level(values, tail_p)
+    level = max(lognormal, gumbel if gumbel is not None else lognormal)
+    own = np.sort(values[np.isfinite(values)])[::-1]
+    floored = bool(room < len(own) and level <= own[room])
+    if floored:
+        level = float(own[room]) * (1 + 1e-6) + 1e-9
+    return TailLevel(level=float(level), fit=fit, lognormal_level=float(lognormal), gumbel_level=gumbel,
+                     tail_p=float(tail_p), own_floor=floored, largest_tail_p=fit.tail_p(fit.largest))

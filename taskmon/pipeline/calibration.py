@@ -43,12 +43,13 @@ from taskmon.common import FusionStrategy
 from taskmon.detectors.contract import Detector, TrialScores, resolve_trial_level
 from taskmon.detectors.score import (
     DEFAULT_TARGET_FPR,
+    EMPIRICAL_ALARMS,
     TailFit,
     allowed_alarms,
     fpr_upper_bound,
-    gumbel_level,
     lognormal_tail,
     needed_trials,
+    tail_level,
     windowed_max,
 )
 from taskmon.errors import ConfigError
@@ -63,10 +64,11 @@ log = logging.getLogger(__name__)
 #: or ``common`` (one common factor on the fused score of the calibration trials).
 FUSION_METHODS = ("tail", "common")
 
-#: Calibration alarms the fused target must allow (``floor(target * (n + 1)) - 1``) before the ``tail`` method
-#: gives way to the measured common factor: with 5 or more the empirical quantile of the fused maxima is
-#: itself a fair estimate (100 trials at 5 %, 500 at 1 %).
-EMPIRICAL_ALARMS = 5
+__all__ = ["COPULA_DRAWS", "EMPIRICAL_ALARMS", "FUSION_METHODS", "MIN_TAIL_TRIALS", "FusedScores", "adjustable",
+           "calibrate_fusion", "fused_scores", "learn_min_duration", "longest_run"]
+
+# EMPIRICAL_ALARMS (taskmon.detectors.score): calibration alarms the fused target must allow before the ``tail``
+# method gives way to the measured common factor (100 trials at 5 %, 500 at 1 %); the same rule as a detector's own.
 #: Below this many nominal trials the ``tail`` method's extrapolation is said to rest on few trials (a warning).
 MIN_TAIL_TRIALS = 20
 #: Draws of the Gaussian copula that solve for the union's level (fixed seed: the fit is reproducible).
@@ -181,19 +183,24 @@ def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Seq
     maxima = np.array([windowed_max(s.times, v, s.action_ids, window_s)
                        for s, v, f in zip(segments, scores.fused(detectors, config, [d.instance_name for d in movable]),
                                           fixed_alarmed) if not f])
-    level = resolve_trial_level(maxima, target_trial_fpr, window_s, "fused alarm", allowed=max(allowed - fixed, 0), resolved=resolved)
+    budget = max(target_trial_fpr - fixed / n, 0.1 * target_trial_fpr) if n else target_trial_fpr
+    level = resolve_trial_level(maxima, target_trial_fpr, window_s, "fused alarm", allowed=max(allowed - fixed, 0),
+                                resolved=resolved, tail_p=budget)
     for d in movable:
         d.calibration = d.calibration.scaled(level.level)  # type: ignore[union-attr]
         d.calibration.fused_level = round(d.calibration.fused_level * level.level, 6)
     summary.update({"level": round(level.level, 6), "trials": n, "allowed_alarms": allowed,
                     "fixed_alarmed": fixed, "alarmed": level.alarmed + fixed, "resolved": resolved,
                     "fpr_upper_95": round(fpr_upper_bound(level.alarmed + fixed, n), 4),
-                    "scaled": [d.instance_name for d in movable], "fixed": fixed_names})
+                    "scaled": [d.instance_name for d in movable], "fixed": fixed_names,
+                    "level_method": level.method})
+    if level.tail is not None:  # fewer than EMPIRICAL_ALARMS allowed: the fused maxima's tail model was asked too
+        summary.update({"order_level": level.order_level, "tail": level.tail, "extrapolated": level.extrapolated})
     if fixed > allowed:
         summary["warning"] = (f"fused alarm: detectors with fixed thresholds ({', '.join(fixed_names)}) alone "
                               f"flag {fixed} of {n} nominal calibration trials, more than the target "
                               f"{target_trial_fpr:g} allows ({allowed})")
-    elif allowed == 0 and len(movable) > 1 and all(
+    elif allowed == 0 and len(movable) > 1 and level.tail is None and all(
             d.calibration is not None and d.calibration.trial is not None and d.calibration.trial.allowed_alarms == 0
             for d in movable):
         # each threshold sits just above its own largest maximum on these trials, so the fused alarm is quiet on
@@ -205,6 +212,8 @@ def calibrate_fusion(task: TaskModel, detectors: Sequence[Detector], trials: Seq
                               f"their false alarms add up on new trials (up to {len(movable)} times the target); "
                               f"give {more or 'more'} or more nominal calibration trials, or fuse fewer learned "
                               f"detectors")
+    elif level.warning and level.tail is not None:
+        summary["warning"] = level.warning
     elif not resolved:
         needed = needed_trials(target_trial_fpr) or "more"
         summary["warning"] = (f"fused alarm: a trial false-alarm rate of {target_trial_fpr:g} cannot be resolved "
@@ -307,26 +316,15 @@ def _union_tail(detectors: Sequence[Detector], movable: Sequence[Detector], fixe
         for d in movable:
             if d.instance_name not in fits:
                 continue
-            fit = fits[d.instance_name]
-            lognormal = fit.level(marginal)
-            gumbel = gumbel_level(maxima[d.instance_name], marginal)
-            level = max(lognormal, gumbel if gumbel is not None else lognormal)
-            own = np.sort(maxima[d.instance_name][np.isfinite(maxima[d.instance_name])])[::-1]
-            floored = bool(room < len(own) and level <= own[room])
-            if floored:  # never below its own allowed order statistic: the calibration trials show that much
-                level = float(own[room]) * (1 + 1e-6) + 1e-9
-            largest_p = fit.tail_p(fit.largest)
-            per[d.instance_name] = {**fit.to_json(), "lognormal_level": round(lognormal, 6),
-                                    "gumbel_level": None if gumbel is None else round(gumbel, 6),
-                                    "tail": "gumbel" if gumbel is not None and gumbel > lognormal else "log-normal",
-                                    "level": round(level, 6), "own_floor": floored,
-                                    "largest_tail_p": round(largest_p, 6)}
-            d.calibration = d.calibration.scaled(level)  # type: ignore[union-attr]
-            d.calibration.fused_level = round(d.calibration.fused_level * level, 6)
-            if largest_p < 0.05 / n:
+            tail = tail_level(maxima[d.instance_name], marginal, room)
+            assert tail is not None  # the same maxima were fitted above
+            per[d.instance_name] = tail.to_json()
+            d.calibration = d.calibration.scaled(tail.level)  # type: ignore[union-attr]
+            d.calibration.fused_level = round(d.calibration.fused_level * tail.level, 6)
+            if tail.largest_tail_p < 0.05 / n:
                 warnings.append(f"fused alarm: {d.instance_name}'s largest nominal trial maximum lies further out than "
-                                f"a log-normal tail fitted to {n} trials puts it (tail probability {largest_p:.2g}); "
-                                f"its false alarms on new trials may exceed the model's")
+                                f"a log-normal tail fitted to {n} trials puts it (tail probability "
+                                f"{tail.largest_tail_p:.2g}); its false alarms on new trials may exceed the model's")
         out["detectors"] = per
     # the floor: on the calibration trials themselves the fused alarm may not exceed what the target allows
     fused = [windowed_max(row[movable[0].instance_name].times, v, row[movable[0].instance_name].action_ids, window_s)
