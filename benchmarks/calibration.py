@@ -212,12 +212,14 @@ def evaluate_task(saved: dict, methods: list[str]) -> dict:
     for d in detectors:
         d.calibration_scores = kept.get(d.instance_name, [])
         entry = result["detectors"][d.instance_name]
-        if d.calibration_scores:
-            recalibrate(d, cals, modes, targets, window, entry)
+        order = recalibrate(d, cals, modes, targets, window, entry) if d.calibration_scores else {}
         for mode in modes:
             flags = [alarms(row[d.instance_name], cals[mode][d.instance_name], d.per_action_thresholds, window)
                      for row in scores]
             entry[mode] = rates(flags, failed)
+            if mode in order:  # the same run's baseline: the order statistic alone (the rule before the tail model)
+                flags = [alarms(row[d.instance_name], order[mode], d.per_action_thresholds, window) for row in scores]
+                entry[f"{mode} order statistic"] = rates(flags, failed)
         raw = np.concatenate([row[d.instance_name].values for row in scores])
         entry["frame_auc_roc"] = round(auc_roc(label_all, np.nan_to_num(raw, nan=-np.inf)), 4)
     sets = {"default": saved["base"]}
@@ -250,13 +252,15 @@ def evaluate_task(saved: dict, methods: list[str]) -> dict:
     return result
 
 
-def recalibrate(d, cals: dict, modes: list, targets: list, window: float, entry: dict) -> None:
+def recalibrate(d, cals: dict, modes: list, targets: list, window: float, entry: dict) -> dict:
     """A learned detector's own trial-mode calibrations again, from its saved calibration scores, with this code.
 
     The scores are those ``Detector.calibrate`` kept (out of fold where it folded), so the frame quantile and the
     trial level are what ``taskmon fit`` would compute now. The order statistic's level is checked against the
     level the saved run chose (the same rule before the tail model): a mismatch means the scores are not those.
+    Returns, per mode where a tail model set the level, the calibration at the order statistic alone.
     """
+    order_only: dict = {}
     for mode, target in zip(modes, targets):
         saved = cals[mode].get(d.instance_name)
         if target is None or saved is None:
@@ -270,6 +274,9 @@ def recalibrate(d, cals: dict, modes: list, targets: list, window: float, entry:
         entry[f"trial level {mode}"] = {**new.trial.to_json(), "saved_level": None if saved.trial is None
                                         else saved.trial.level}
         cals[mode][d.instance_name] = new
+        if new.trial.method == "tail":
+            order_only[mode] = new.scaled(order / new.trial.level)
+    return order_only
 
 
 def saved_fused_scores(chosen, kept: dict, fixed: dict) -> FusedScores:
@@ -298,7 +305,7 @@ def table(results: dict) -> list[str]:
 
     for task, res in results.items():
         for name, entry in res["detectors"].items():
-            for mode in res["modes"]:
+            for mode in [m for m in entry if m in res["modes"] or m.removesuffix(" order statistic") in res["modes"]]:
                 lines.append(f"| {task} | {name} | {mode} | {cell(entry[mode])} | {entry[mode]['recall']} | "
                              f"({entry['frame_auc_roc']}) |")
         for name, entry in res["fused"].items():

@@ -36,7 +36,7 @@ CALIBRATION_MODES = ("frame", "trial")
 #: statistic of the trial maxima alone sets a threshold. With k allowed alarms, the rate at which a new nominal
 #: trial exceeds a level just above the (k + 1)-th largest of n maxima is Beta(k + 1, n - k) distributed: mean
 #: (k + 1) / (n + 1), relative spread about 1 / sqrt(k + 1), so one fit's rate scatters by 100 % around the target
-#: at k = 0 and by 41 % from k = 5 (100 trials at 5 %, 500 at 1 %). Below that, a tail model fitted to the maxima
+#: at k = 0 and by 41 % from k = 5 (119 trials at 5 %, 599 at 1 %). Below that, a tail model fitted to the maxima
 #: (:func:`tail_level`) also sets a floor, for a single detector's own threshold
 #: (:func:`taskmon.detectors.contract.resolve_trial_level`) as for the fused alarm
 #: (:func:`taskmon.pipeline.calibration.calibrate_fusion`).

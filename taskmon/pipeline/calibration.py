@@ -12,7 +12,9 @@ where they have them):
 - ``common``: one common factor on every learned threshold, the level at
   which at most the target's share of those trials alarm fused. Used with
   one learned detector, and when the target allows :data:`EMPIRICAL_ALARMS`
-  or more calibration alarms (the order statistic is then a fair estimate).
+  or more calibration alarms (the order statistic is then a fair estimate);
+  with fewer, the level is at least the tail model of the fused maxima
+  (:func:`~taskmon.detectors.contract.resolve_trial_level`).
 - ``tail`` (several learned detectors, fewer allowed alarms, e.g. 1 % or 5 %
   with 15-60 trials, where each detector sits just above its own largest
   maximum and the fused alarm is quiet on the calibration trials by
@@ -68,7 +70,7 @@ __all__ = ["COPULA_DRAWS", "EMPIRICAL_ALARMS", "FUSION_METHODS", "MIN_TAIL_TRIAL
            "calibrate_fusion", "fused_scores", "learn_min_duration", "longest_run"]
 
 # EMPIRICAL_ALARMS (taskmon.detectors.score): calibration alarms the fused target must allow before the ``tail``
-# method gives way to the measured common factor (100 trials at 5 %, 500 at 1 %); the same rule as a detector's own.
+# method gives way to the measured common factor (119 trials at 5 %, 599 at 1 %); the same rule as a detector's own.
 #: Below this many nominal trials the ``tail`` method's extrapolation is said to rest on few trials (a warning).
 MIN_TAIL_TRIALS = 20
 #: Draws of the Gaussian copula that solve for the union's level (fixed seed: the fit is reproducible).
