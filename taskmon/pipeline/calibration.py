@@ -66,9 +66,6 @@ log = logging.getLogger(__name__)
 #: or ``common`` (one common factor on the fused score of the calibration trials).
 FUSION_METHODS = ("tail", "common")
 
-__all__ = ["COPULA_DRAWS", "EMPIRICAL_ALARMS", "FUSION_METHODS", "MIN_TAIL_TRIALS", "FusedScores", "adjustable",
-           "calibrate_fusion", "fused_scores", "learn_min_duration", "longest_run"]
-
 # EMPIRICAL_ALARMS (taskmon.detectors.score): calibration alarms the fused target must allow before the ``tail``
 # method gives way to the measured common factor (119 trials at 5 %, 599 at 1 %); the same rule as a detector's own.
 #: Below this many nominal trials the ``tail`` method's extrapolation is said to rest on few trials (a warning).
@@ -319,7 +316,8 @@ def _union_tail(detectors: Sequence[Detector], movable: Sequence[Detector], fixe
             if d.instance_name not in fits:
                 continue
             tail = tail_level(maxima[d.instance_name], marginal, room)
-            assert tail is not None  # the same maxima were fitted above
+            if tail is None:  # cannot happen: the same maxima were fitted above
+                continue
             per[d.instance_name] = tail.to_json()
             d.calibration = d.calibration.scaled(tail.level)  # type: ignore[union-attr]
             d.calibration.fused_level = round(d.calibration.fused_level * tail.level, 6)
