@@ -42,7 +42,9 @@ each of ``--fusion-methods`` (default both: ``tail``, what ``taskmon fit``
 does, and ``common``, the single common factor it did before), on the same
 scores, so before and after are compared in one run. Every raw score the
 metrics come from is kept in OUT/TASK/scores.json; ``--from-scores``
-recomputes the metrics from it without simulating, fitting or scoring.
+recomputes the metrics from it without simulating, fitting or scoring: each
+learned detector's own trial-mode calibration too (from the calibration
+scores it kept, with the current code), then the fused calibrations.
 
 Results land in OUT/calibration.json; a table is printed.
 """
@@ -59,7 +61,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taskmon.detectors.contract import TrialScores
+from taskmon.detectors.contract import TrialScores, frame_calibration, trial_calibration
 from taskmon.detectors.score import Calibration, fpr_upper_bound, windowed_max
 from taskmon.features.store import shared_features
 from taskmon.metrics.anomaly import auc_roc
@@ -210,10 +212,14 @@ def evaluate_task(saved: dict, methods: list[str]) -> dict:
     for d in detectors:
         d.calibration_scores = kept.get(d.instance_name, [])
         entry = result["detectors"][d.instance_name]
+        order = recalibrate(d, cals, modes, targets, window, entry) if d.calibration_scores else {}
         for mode in modes:
             flags = [alarms(row[d.instance_name], cals[mode][d.instance_name], d.per_action_thresholds, window)
                      for row in scores]
             entry[mode] = rates(flags, failed)
+            if mode in order:  # the same run's baseline: the order statistic alone (the rule before the tail model)
+                flags = [alarms(row[d.instance_name], order[mode], d.per_action_thresholds, window) for row in scores]
+                entry[f"{mode} order statistic"] = rates(flags, failed)
         raw = np.concatenate([row[d.instance_name].values for row in scores])
         entry["frame_auc_roc"] = round(auc_roc(label_all, np.nan_to_num(raw, nan=-np.inf)), 4)
     sets = {"default": saved["base"]}
@@ -246,6 +252,33 @@ def evaluate_task(saved: dict, methods: list[str]) -> dict:
     return result
 
 
+def recalibrate(d, cals: dict, modes: list, targets: list, window: float, entry: dict) -> dict:
+    """A learned detector's own trial-mode calibrations again, from its saved calibration scores, with this code.
+
+    The scores are those ``Detector.calibrate`` kept (out of fold where it folded), so the frame quantile and the
+    trial level are what ``taskmon fit`` would compute now. The order statistic's level is checked against the
+    level the saved run chose (the same rule before the tail model): a mismatch means the scores are not those.
+    Returns, per mode where a tail model set the level, the calibration at the order statistic alone.
+    """
+    order_only: dict = {}
+    for mode, target in zip(modes, targets):
+        saved = cals[mode].get(d.instance_name)
+        if target is None or saved is None:
+            continue
+        frame = frame_calibration(d.calibration_scores, saved.target_fpr, d.per_action_thresholds)
+        new = trial_calibration(frame, d.calibration_scores, target, d.per_action_thresholds, window, d.instance_name)
+        order = new.trial.order_level if new.trial.order_level is not None else new.trial.level
+        if saved.trial is not None and abs(order - saved.trial.level) > 1e-6 * max(abs(saved.trial.level), 1.0):
+            print(f"warning: {d.instance_name} {mode}: the order statistic from the saved scores ({order:.6g}) is not "
+                  f"the saved level ({saved.trial.level:.6g})", file=sys.stderr)
+        entry[f"trial level {mode}"] = {**new.trial.to_json(), "saved_level": None if saved.trial is None
+                                        else saved.trial.level}
+        cals[mode][d.instance_name] = new
+        if new.trial.method == "tail":
+            order_only[mode] = new.scaled(order / new.trial.level)
+    return order_only
+
+
 def saved_fused_scores(chosen, kept: dict, fixed: dict) -> FusedScores:
     """What :func:`taskmon.pipeline.calibration.fused_scores` would replay, from the saved scores."""
     movable = [d for d in chosen if kept.get(d.instance_name)]
@@ -272,7 +305,7 @@ def table(results: dict) -> list[str]:
 
     for task, res in results.items():
         for name, entry in res["detectors"].items():
-            for mode in res["modes"]:
+            for mode in [m for m in entry if m in res["modes"] or m.removesuffix(" order statistic") in res["modes"]]:
                 lines.append(f"| {task} | {name} | {mode} | {cell(entry[mode])} | {entry[mode]['recall']} | "
                              f"({entry['frame_auc_roc']}) |")
         for name, entry in res["fused"].items():
