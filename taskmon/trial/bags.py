@@ -41,6 +41,7 @@ Decisions worth knowing:
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -165,8 +166,10 @@ def open_bag(path: Path) -> _Bag:
     try:
         reader = rb.rosbag2.Reader(bag_path) if is_ros2 else rb.rosbag1.Reader(bag_path)
         reader.open()
-    except (rb.rosbag1.ReaderError, rb.rosbag2.ReaderError, OSError, KeyError, ValueError) as exc:
-        raise TrialError(f"{path}: cannot read the bag ({exc})") from None
+    except (rb.rosbag1.ReaderError, rb.rosbag2.ReaderError, OSError, KeyError, ValueError, IndexError,
+            struct.error, AssertionError) as exc:
+        # rosbags checks some record layouts with bare asserts: a damaged bag is a bag we cannot read
+        raise TrialError(f"{path}: cannot read the bag ({exc or type(exc).__name__})") from None
     return _Bag(path, is_ros2, reader, _bag_types(reader.connections, is_ros2))
 
 
