@@ -52,6 +52,13 @@ actions:
         to: end_effector
         within_px: 10
         description: The book moves with the gripper (its box touches the gripper's); a push shakes both alike.
+      - name: no_bump
+        signal: wrench.fy
+        above: -3.0
+        below: 3.0
+        tare: true
+        description: No sideways force on the wrist while the book is carried (nobody bumps into the arm); the
+          carry itself stays within 1 N.
   - id: 1
     name: place
     description: Push the book into the gap and set it down on the board.
@@ -156,7 +163,7 @@ failure_modes:
     actions: [approach, place]
     description: Something bumped into the robot; the arm and the head deviated from the commanded motion.
     recovery: Check the surroundings for people or obstacles, then resume from the approach.
-    signatures: [body_residual, camera_residual, motion_expectation, unexpected_motion:shelf]
+    signatures: [no_bump, body_residual, camera_residual, motion_expectation, unexpected_motion:shelf]
   - name: camera_occluded
     class_id: 5
     actions: [approach, place, release, retract]
