@@ -91,7 +91,7 @@ def test_unknown_joint_signal(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     path, line, column = write_task(tmp_path, "signal: wrench.fy", "signal: joint.torso_lift_jiont")
     code, _, err = validate(capsys, str(path))
     assert code == 1
-    assert (f"{path}:{line}:{column + len('signal: ')}: actions[1].expectations[1].signal: signal "
+    assert (f"{path}:{line}:{column + len('signal: ')}: actions[0].expectations[3].signal: signal "
             f"'joint.torso_lift_jiont': 'torso_lift_jiont' is not a joint of the URDF mobile_manipulator.urdf "
             f"(did you mean 'torso_lift_joint'?)") in err
 

@@ -202,7 +202,8 @@ def test_expectations_hold_in_nominal_runs_and_failures_hit_their_signatures(tas
     model = load_task(task)
     for seed in (0, 1):
         assert violated(model, simulate_trial(model, seed, None, size=SMALL, video=False)) == set()
-    sensed = {"book_dropped", "books_disturbed", "no_approach", "no_grasp", "no_release", "slip", "empty_grasp"}
+    sensed = {"book_dropped", "books_disturbed", "external_push", "no_approach", "no_grasp", "no_release", "slip",
+              "empty_grasp"}
     for failure in simulated_failures(model):
         trial = simulate_trial(model, 2, failure, size=SMALL, video=False)
         assert trial.labels.anomalies, failure
