@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from taskmon_plugins.expectations import ExpectationDetector
+from test_object_expectations import first, names, run  # replayed as the monitor feeds a detector
 
-from taskmon.detectors.frames import replay_trial
 from taskmon.errors import TaskmonError
 from taskmon.monitor.identification import Candidate
 from taskmon.monitor.learned import LearnedIdentifier
@@ -23,28 +23,6 @@ from taskmon.task.model import FailureMode, TaskModel
 from taskmon.trial.trial import GRIPPER, WRENCH, Stream, Trial
 
 DT = 0.1
-
-
-def run(detector: ExpectationDetector, trial: Trial) -> list[dict]:
-    """Every violation item, fed as the monitor does (frames, then action and trial ends)."""
-    items: list[dict] = []
-    previous = context = None
-    for context in replay_trial(detector.task, trial, with_frames=False, on_start=detector.reset):
-        score = detector.score(context)
-        if previous is not None and previous.id != context.action.id:
-            items += detector.action_ended(previous, context).details.items
-        items += score.details.items
-        previous = context.action
-    items += detector.trial_ended(context).details.items
-    return items
-
-
-def names(items: list[dict]) -> set[str]:
-    return {i["expectation"] for i in items}
-
-
-def first(items: list[dict], name: str) -> dict:
-    return min((i for i in items if i["expectation"] == name), key=lambda i: i["trial_time"])
 
 
 def carry_task(expectation: dict, objects: bool = False) -> TaskModel:
@@ -247,18 +225,20 @@ def test_the_learned_identifier_leaves_an_unexplained_alarm_unexplained() -> Non
     backed = Candidate(bump, 1.0, 1.5, ("motion_expectation",), (), "signature", "")
     assert identifier.choose({"action:grasp": 1.0}, [backed, contradicted])[0] is bump
 
+
+def action_report(name: str, start: float, verdict: str, score: float):
+    """A finished action's report as the trial verdict reads it: its verdict and that mode's score."""
+    from taskmon.report.model import ActionReport, ModeCandidate
+
+    return ActionReport(id=0, name=name, start=start, end=start + 0.5, start_frame=0, end_frame=1, verdict=verdict,
+                        confidence=0.8, candidates=[ModeCandidate(name=verdict, score=score, reason="...")])
+
 # -- the trial's verdict: a lasting failure an expectation backs outranks an earlier passing one on motion alone ----
 def test_a_later_lasting_failure_backed_by_an_expectation_names_the_trial_over_an_earlier_motion_alarm() -> None:
     from taskmon.monitor.monitor import _trial_failure
-    from taskmon.report.model import ActionReport, ModeCandidate
 
-    def action(name, start, verdict, score):
-        return ActionReport(id=0, name=name, start=start, end=start + 0.5, start_frame=0, end_frame=1,
-                            verdict=verdict, confidence=0.8, candidates=[ModeCandidate(name=verdict, score=score,
-                                                                                      reason="...")])
-
-    approach, place = action("approach", 1.0, "external_push", 1.0), action("place", 2.0, "nominal", 0.0)
-    retract = action("retract", 3.6, "book_falls", 1.1)
+    approach, place = action_report("approach", 1.0, "external_push", 1.0), action_report("place", 2.0, "nominal", 0.0)
+    retract = action_report("retract", 3.6, "book_falls", 1.1)
     actions, failed = [approach, place, retract], [approach, retract]
     checked = frozenset({("retract", 3.6)})  # book_in_view failed in the retract; the approach saw motion only
     lasting = frozenset({"book_falls"})
@@ -292,15 +272,9 @@ def test_fit_learns_from_the_failed_action_where_the_labelled_failure_is() -> No
 
 def test_an_alarm_run_on_motion_alone_is_named_where_it_began() -> None:
     from taskmon.monitor.monitor import _trial_failure
-    from taskmon.report.model import ActionReport, ModeCandidate
-
-    def action(name, start, verdict, score):
-        return ActionReport(id=0, name=name, start=start, end=start + 0.5, start_frame=0, end_frame=1,
-                            verdict=verdict, confidence=0.8, candidates=[ModeCandidate(name=verdict, score=score,
-                                                                                      reason="...")])
 
     # a push in the approach; the place still sees the sway and its image motion scores higher as an occlusion
-    approach, place = action("approach", 1.0, "external_push", 0.8), action("place", 1.9, "camera_occluded", 1.2)
+    approach, place = action_report("approach", 1.0, "external_push", 0.8), action_report("place", 1.9, "camera_occluded", 1.2)
     assert _trial_failure([approach, place], [approach, place]) is approach
     # where an expectation backs a later action of the run, that one
     assert _trial_failure([approach, place], [approach, place], frozenset({("place", 1.9)})) is place
