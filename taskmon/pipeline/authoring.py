@@ -97,6 +97,10 @@ STILL_FRACTION = 0.01
 BOX_MARGIN = 0.02
 #: A drafted failure mode's signatures: the expectations violated in at least this share of its labelled trials.
 MODE_SIGNATURE_SHARE = 0.5
+# Without labelled failures: one catch-all failure mode, assumed to last, with an outcome id no label is
+# expected to use (the simulator's and the bundled tasks' ids are small integers)
+UNLISTED_FAILURE = "unlisted_failure"
+UNLISTED_CLASS_ID = 99
 
 _GRIPPER_STATES = {-0.5: ("open", None, -0.25), 0.0: ("partly_closed", -0.25, 0.25), 0.5: ("closed", 0.25, None)}
 _EE_NAMES = ("end_effector", "ee_link", "tool0", "tcp", "gripper_link", "hand", "panda_hand", "ee", "wrist_3_link")
@@ -682,6 +686,25 @@ def _failure_modes(task: TaskModel, failed: Sequence[Trial], names: dict[int, st
     return lines, notes
 
 
+def _unlisted_failure(actions: Sequence[str]) -> list[str]:
+    """YAML lines of the catch-all failure mode a draft without labelled failures gets.
+
+    Nominal trials say what normal looks like, not how the task fails nor whether a failure lasts. The
+    catch-all names any alarm and assumes that its effect lasts, as a dropped, knocked over or misplaced
+    object does: the trial stays failed from the alarm on, and later actions are reported as its
+    consequence (an operator checks before the robot goes on). Failures that pass (a push, an occlusion)
+    are then held too long; listing them as their own modes with ``persists: false`` fixes that.
+    """
+    return [f"  - name: {UNLISTED_FAILURE}",
+            f"    class_id: {UNLISTED_CLASS_ID}  # an outcome id your labels are not expected to use: change it to the "
+            f"one they give such failures",
+            f"    actions: [{', '.join(actions)}]  # every action",
+            "    description: The monitor saw the task go wrong in a way this task lists no failure mode for.",
+            "    recovery: Stop and check the scene before the robot goes on.",
+            "    persists: true  # assumed: a failure in manipulation usually lasts (a dropped, knocked or misplaced "
+            "object stays so); false holds only while the alarm lasts"]
+
+
 # -- the robot ------------------------------------------------------------------------------------------------
 def _urdf_file(spec: str, out_dir: Path) -> Path:
     if spec.startswith("bundled:"):
@@ -866,14 +889,16 @@ def draft_task(trials_dir: str | Path, out: str | Path, *, mapping: str | Path |
         L += [f"    - [{names[s]}, {names[d]}]" for s, d in sorted(edges, key=lambda e: (order.index(e[0]),
                                                                                         order.index(e[1])))]
     all_exp = [line.split("name: ", 1)[1] for line in L if line.startswith("      - name: ")]
-    L += ["failure_modes: []",
-          "# Fill in the ways the task can fail; 'signatures' name the expectations above, the detectors below or",
-          "# their checks (taskmon validate says which names exist). For example:",
+    L += ["failure_modes:  # nominal trials cannot say how the task fails: one catch-all mode until you list yours",
+          *_unlisted_failure([names[i] for i in order]),
+          "# Replace it with the ways the task can fail; 'signatures' name the expectations above, the detectors",
+          "# below or their checks (taskmon validate says which names exist). For example:",
           "#   - name: object_dropped",
           "#     class_id: 1  # the outcome id in the trials' labels",
           f"#     actions: [{names[order[-1]]}]",
           "#     description: What an operator should read.",
           f"#     signatures: [{', '.join(all_exp[:2]) or 'expectations'}]",
+          "#     persists: true  # a dropped object stays dropped; false for failures that pass (a push)",
           "detectors:",
           "  - type: expectations  # the expectations above, the durations and the action order"]
     if "video" in modalities:
@@ -893,7 +918,7 @@ def draft_task(trials_dir: str | Path, out: str | Path, *, mapping: str | Path |
     failed = read_failed_trials(folder) if mapping is None else []
     modes, mode_notes = _failure_modes(task, failed, names) if failed else ([], [])
     if modes:
-        at = L.index("failure_modes: []")
+        at = next(k for k, line in enumerate(L) if line.startswith("failure_modes:"))
         stub_end = L.index("detectors:")
         L[at:stub_end] = ["failure_modes:  # one per outcome of the labelled failed trials: review the names, "
                           "descriptions and signatures", *modes]
