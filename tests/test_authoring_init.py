@@ -115,6 +115,48 @@ def test_draft_states_what_the_objects_do(draft: Path) -> None:
         assert all(e.object != "end_effector" for e in action.object_expectations)
 
 
+def _fused_over(task, trial) -> tuple[list[float], object]:
+    """The fused score of every frame and the report of the draft's expectations on one trial."""
+    from taskmon.detectors.discovery import build_detectors
+    from taskmon.monitor.offline import monitor_trial
+
+    detectors = build_detectors(task, only=["expectations"])
+    for d in detectors:
+        d.fitted = True  # rule-based: the drafted bounds, nothing to fit
+    fused: list[float] = []
+    report = monitor_trial(task, detectors, trial, on_frame=lambda v: fused.append(v.fused))
+    return fused, report
+
+
+def test_a_failure_no_mode_lists_lasts(draft: Path, dataset: Path) -> None:
+    """Nominal trials cannot say how the task fails nor whether a failure lasts: the draft's one catch-all mode
+    assumes it does. Neighbouring books knocked over while placing show as a blip on a drafted force band in
+    `place` and nothing after it (they have no boxes), while the label lasts to the trial's end: the catch-all
+    holds the trial failed from the blip on and reports release and retract as its consequence. With
+    ``persists: false`` the same alarm ends with the blip."""
+    from taskmon.trial.layouts import find_trials, load_trial
+
+    task = load_task(draft)
+    assert [(m.name, m.persists, m.actions) for m in task.failure_modes] == [
+        ("unlisted_failure", True, [a.name for a in task.actions])]
+    knocked = [t for t in (load_trial(p) for p in find_trials(dataset, "test"))
+               if t.labels.outcome_name == "books_disturbed"]
+    assert knocked, "the dataset has knocked books in its test split"
+    for trial in knocked:
+        fused, report = _fused_over(task, trial)
+        assert report.verdict == "unlisted_failure" and report.failed_action == "place", trial.name
+        onset = next(i for i, f in enumerate(fused) if f >= 1.0)
+        labels = trial.labels.frame_mask(trial.n_frames)
+        assert labels[onset:].all()  # the alarm lies in the labelled failure, which lasts to the end
+        assert all(f >= 1.0 for f in fused[onset:]), trial.name  # and so does the alarm
+        later = [a for a in report.actions if a.name in ("release", "retract")]
+        assert later and all(a.consequence_of == "unlisted_failure in place" for a in later)
+        passing = task.model_copy(update={"failure_modes": [task.failure_modes[0].model_copy(
+            update={"persists": False})]})
+        fused_passing, _ = _fused_over(passing, trial)
+        assert fused_passing[onset] >= 1.0 and min(fused_passing[onset:]) < 1.0, trial.name
+
+
 def test_failure_modes_drafted_from_labelled_failures(dataset: Path, tmp_path: Path) -> None:
     """With labelled failed trials in the val split, init drafts one mode per outcome: its class id, the
     actions its labelled frames fall in, and persists exactly when every labelled failure lasts to the end."""
