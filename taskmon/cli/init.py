@@ -12,7 +12,7 @@ from pathlib import Path
 
 from taskmon.atomic import write_text
 from taskmon.errors import TaskmonError
-from taskmon.pipeline.authoring import draft_task
+from taskmon.pipeline.authoring import UNLISTED_FAILURE, draft_task
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -50,6 +50,8 @@ def run(args: argparse.Namespace) -> int:
           f"{len(task.detectors)} detectors, from {draft.trials} nominal trials")
     for note in draft.notes:
         print(f"  note: {note}")
-    print(f"next: taskmon validate {args.out} --trials {args.trials}; fill in failure_modes; "
+    modes = ("list your failure modes in place of the catch-all unlisted_failure"
+             if [m.name for m in task.failure_modes] == [UNLISTED_FAILURE] else "review the drafted failure_modes")
+    print(f"next: taskmon validate {args.out} --trials {args.trials}; {modes}; "
           f"taskmon fit --task {args.out} --trials {args.trials} --out MODELS")
     return 0
