@@ -225,4 +225,10 @@ detectors:
   # what should move where in each action (the rois above), learned from nominal video; wants 12 or more
   # nominal training trials (docs/motion.md)
   - type: motion_expectation
-fusion: {strategy: max, min_duration_s: 0.1}
+fusion:
+  strategy: max
+  min_duration_s: 0.1
+  # trial-level calibration (docs/monitor.md): motion_expectation's threshold keeps all but 5 % of nominal
+  # trials quiet. The frame-quantile default let 3-5 of 40 held-out nominal trials alarm (seeds 603, 604);
+  # with this, 1 of 40 at the same recall (seed 604, benchmarks/init_vs_bundled.py)
+  target_trial_fpr: 0.05
