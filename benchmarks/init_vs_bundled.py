@@ -62,6 +62,14 @@ def heldout_fpr(yaml: str, models: Path, heldout: Path, out: Path) -> dict[str, 
             "heldout_fpr_upper_95": fpr_upper_bound(alarmed, n)}
 
 
+def simulate_heldout(task: str, n: int, seed: int, size: str, out: Path) -> Path:
+    """N nominal trials of another seed (seed + 10000), every one held out (no split.json)."""
+    taskmon("simulate", "--task", task, "--trials", str(n), "--seed", str(seed + 10_000), "--size", size,
+            "--failure-rate", "0", "--out", str(out), "--force")
+    (out / "split.json").unlink(missing_ok=True)
+    return out
+
+
 def run_task(task: str, n: int, seed: int, size: str, work: Path, heldout_nominal: int = 0,
              labelled_share: float = 0.0) -> dict[str, object]:
     data = work / f"{task}_data"
@@ -79,9 +87,7 @@ def run_task(task: str, n: int, seed: int, size: str, work: Path, heldout_nomina
     out: dict[str, object] = {"task": task, "trials": n, "seed": seed, "size": size, "labelled_share": labelled_share}
     heldout = work / f"{task}_heldout_nominal"
     if heldout_nominal:
-        taskmon("simulate", "--task", task, "--trials", str(heldout_nominal), "--seed", str(seed + 10_000), "--size",
-                size, "--failure-rate", "0", "--out", str(heldout), "--force")
-        (heldout / "split.json").unlink(missing_ok=True)  # every trial is held out
+        simulate_heldout(task, heldout_nominal, seed, size, heldout)
     for label, yaml in (("bundled", task), ("draft", str(draft))):
         models, metrics = work / f"{task}_{label}_models", work / f"{task}_{label}_eval"
         taskmon("fit", "--task", yaml, "--trials", str(data), "--out", str(models), "--force", "--quiet")
