@@ -91,8 +91,8 @@ def test_draft_bounds_hold_on_the_nominal_trials(draft: Path, dataset: Path, tmp
 
 def test_draft_fits_and_evaluates_like_the_bundled_task(draft: Path, dataset: Path, tmp_path: Path) -> None:
     # the whole hand-written YAML (object expectations, failure modes that persist) against the draft, which
-    # drafts its own object expectations from the nominal boxes and has no failure modes (the dataset's failed
-    # trials are all in its test split, which init never reads)
+    # drafts its own object expectations from the nominal boxes and one catch-all failure mode that persists
+    # (the dataset's failed trials are all in its test split, which init never reads)
     fused = fit_and_eval({"bundled": "bookshelf_place", "draft": str(draft)}, dataset, tmp_path)
     assert fused["draft"]["frame_auc_roc"] >= fused["bundled"]["frame_auc_roc"] - 0.05, fused
     # trial FPR: at most 5 %, or no worse than the bundled YAML's on the same trials: with 4 nominal training
