@@ -12,9 +12,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from taskmon_plugins.expectations import ExpectationDetector
-from test_object_expectations import first, names, run  # replayed as the monitor feeds a detector
+from test_object_expectations import (  # replayed as the monitor feeds a detector
+    assert_positioned_error,
+    first,
+    names,
+    run,
+)
 
-from taskmon.errors import TaskmonError
 from taskmon.monitor.identification import Candidate
 from taskmon.monitor.learned import LearnedIdentifier
 from taskmon.simulator.dataset import simulate_trial
@@ -101,14 +105,7 @@ def test_a_ratio_to_a_zero_start_has_no_opinion() -> None:
     ("{name: x, object: object, predicate: keeps_size, within_fraction: 0}", r"within_fraction"),
 ])
 def test_bad_change_expectations_are_positioned_errors(tmp_path, entry: str, message: str) -> None:
-    text = (f"schema_version: 1\ntask: t\nrobot: {{name: r, urdf: bundled:mobile_manipulator}}\n"
-            f"modalities: [wrench]\nobjects: [object]\nactions:\n  - id: 0\n    name: a\n    expectations:\n"
-            f"      - {entry}\n")
-    path = tmp_path / "t.yaml"
-    path.write_text(text)
-    with pytest.raises(TaskmonError, match=message) as info:
-        load_task(path)
-    assert f"{path}:10:" in str(info.value)
+    assert_positioned_error(tmp_path, entry, message, "wrench")
 
 
 # -- keeps_size -------------------------------------------------------------------------------------------------

@@ -250,8 +250,13 @@ def test_yaml_syntax_and_defaults(pick: TaskModel) -> None:
     ("{name: x, object: object, predicate: still, when: eventually}", r"when: eventually needs 'within_s'"),
 ])
 def test_bad_object_expectations_are_positioned_errors(tmp_path, entry: str, message: str) -> None:
+    assert_positioned_error(tmp_path, entry, message, "gripper")
+
+
+def assert_positioned_error(tmp_path, entry: str, message: str, modality: str) -> None:
+    """A task whose one expectation is ``entry`` fails to load with ``message`` at that entry's line (10)."""
     text = (f"schema_version: 1\ntask: t\nrobot: {{name: r, urdf: bundled:mobile_manipulator}}\n"
-            f"modalities: [gripper]\nobjects: [object]\nactions:\n  - id: 0\n    name: a\n    expectations:\n"
+            f"modalities: [{modality}]\nobjects: [object]\nactions:\n  - id: 0\n    name: a\n    expectations:\n"
             f"      - {entry}\n")
     path = tmp_path / "t.yaml"
     path.write_text(text)
