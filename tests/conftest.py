@@ -25,3 +25,15 @@ def real_fixtures() -> Path:
 def _feature_cache_in_tmp(tmp_path_factory, monkeypatch):
     """Every test's disk feature cache is a fresh folder of its own, never the user's cache folder."""
     monkeypatch.setenv("TASKMON_CACHE_DIR", str(tmp_path_factory.mktemp("feature_cache")))
+
+
+@pytest.fixture
+def one_torch_thread():
+    """The CPU is shared: torch's thread pool spinning on busy cores slows tiny models by 10x (modules that
+    train small nets use it: ``pytestmark = pytest.mark.usefixtures("one_torch_thread")``)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

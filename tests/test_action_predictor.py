@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 from taskmon_plugins.segmentation.predictor import SegmentationActionPredictor, graph_decode
 from taskmon_plugins.segmentation.synthetic import handover_task, synthetic_handover_dataset
 
@@ -27,12 +26,7 @@ FAST = {"stages": 1, "layers": 8, "channels": 32, "epochs": 30, "lr": 2e-3,
         "modalities": ["flow", "wrench", "gripper"], "flow_size": [64, 48]}
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 class HalfwayPredictor(ActionPredictor):

@@ -266,25 +266,12 @@ def test_import_bag_cli_writes_source_and_labels(tmp_path: Path) -> None:
 
 def test_ros2_bag_object_boxes_and_camera_pose(tmp_path: Path) -> None:
     """vision_msgs/Detection2DArray (registered from its .msg text, embedded in the bag) and TransformStamped."""
+    from ros_message_types import register_vision_msgs
     from rosbags.rosbag2 import Writer
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.LATEST)
-    texts = {
-        "vision_msgs/msg/Point2D": "float64 x\nfloat64 y\n",
-        "vision_msgs/msg/Pose2D": "vision_msgs/Point2D position\nfloat64 theta\n",
-        "vision_msgs/msg/BoundingBox2D": "vision_msgs/Pose2D center\nfloat64 size_x\nfloat64 size_y\n",
-        "vision_msgs/msg/ObjectHypothesis": "string class_id\nfloat64 score\n",
-        "vision_msgs/msg/ObjectHypothesisWithPose": "vision_msgs/ObjectHypothesis hypothesis\n"
-                                                    "geometry_msgs/PoseWithCovariance pose\n",
-        "vision_msgs/msg/Detection2D": "std_msgs/Header header\nvision_msgs/ObjectHypothesisWithPose[] results\n"
-                                       "vision_msgs/BoundingBox2D bbox\nstring id\n",
-        "vision_msgs/msg/Detection2DArray": "std_msgs/Header header\nvision_msgs/Detection2D[] detections\n",
-    }
-    types: dict = {}
-    for name, text in texts.items():
-        types.update(get_types_from_msg(text, name))
-    store.register(types)
+    register_vision_msgs(store)
     T = store.types
     path = tmp_path / "ros2bag"
     with Writer(path, version=9) as writer:

@@ -10,7 +10,6 @@ from typing import Any, ClassVar
 
 import numpy as np
 import pytest
-import torch
 
 from taskmon.detectors.contract import Calibration, Detector, FrameContext, Score, Threshold
 from taskmon.detectors.discovery import installed_detectors
@@ -27,14 +26,7 @@ from taskmon.testing import (
 from taskmon.tracking.predictor import ActionPredictor, installed_action_predictors
 from taskmon.trial.trial import WRENCH, Trial
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """The CPU is shared: torch's thread pool spinning on busy cores slows tiny models by 10x."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 @pytest.mark.parametrize("entry", installed_detectors(), ids=lambda e: e.name)

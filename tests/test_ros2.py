@@ -21,6 +21,7 @@ rosbags_typesys = pytest.importorskip("rosbags.typesys")
 
 from cyclonedds.idl._type_normalize import get_extended_type_hints  # noqa: E402
 from cyclonedds.idl.types import array, sequence  # noqa: E402
+from ros_message_types import register_vision_msgs  # noqa: E402
 
 from taskmon.errors import MappingError, TaskmonError  # noqa: E402
 from taskmon.monitor.worker import MonitorWorker  # noqa: E402
@@ -31,23 +32,7 @@ from taskmon.trial.mapping import load_mapping, parse_mapping  # noqa: E402
 from taskmon.trial.trial import GRIPPER, JOINT_POSITIONS, WRENCH  # noqa: E402
 
 TYPESTORE = rosbags_typesys.get_typestore(rosbags_typesys.Stores.LATEST)
-#: vision_msgs 4.x (ROS 2 Humble and later), from its .msg files: rosbags does not ship the package.
-VISION_MSGS = {
-    "vision_msgs/msg/Point2D": "float64 x\nfloat64 y\n",
-    "vision_msgs/msg/Pose2D": "vision_msgs/Point2D position\nfloat64 theta\n",
-    "vision_msgs/msg/BoundingBox2D": "vision_msgs/Pose2D center\nfloat64 size_x\nfloat64 size_y\n",
-    "vision_msgs/msg/ObjectHypothesis": "string class_id\nfloat64 score\n",
-    "vision_msgs/msg/ObjectHypothesisWithPose": "vision_msgs/ObjectHypothesis hypothesis\n"
-                                                "geometry_msgs/PoseWithCovariance pose\n",
-    "vision_msgs/msg/Detection2D": "std_msgs/Header header\nvision_msgs/ObjectHypothesisWithPose[] results\n"
-                                   "vision_msgs/BoundingBox2D bbox\nstring id\n",
-    "vision_msgs/msg/Detection2DArray": "std_msgs/Header header\nvision_msgs/Detection2D[] detections\n",
-}
-if "vision_msgs/msg/Detection2DArray" not in TYPESTORE.fielddefs:
-    _vision: dict = {}
-    for _name, _text in VISION_MSGS.items():
-        _vision.update(rosbags_typesys.get_types_from_msg(_text, _name))
-    TYPESTORE.register(_vision)
+register_vision_msgs(TYPESTORE)
 
 
 # -- wire compatibility ---------------------------------------------------------------------------

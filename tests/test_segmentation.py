@@ -23,13 +23,7 @@ TINY = {"stages": 2, "layers": 4, "channels": 16, "epochs": 12, "lr": 2e-3, "flo
         "backbone_epochs": 1, "backbone_frames": 300, "batch_size": 4}
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """The CPU is shared: torch's thread pool spinning on busy cores slows tiny models by 10x."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _network(causal: bool, seed: int = 0) -> MSTCN:

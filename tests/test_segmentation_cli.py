@@ -7,7 +7,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 import yaml
 from taskmon_plugins.segmentation.predictor import SegmentationActionPredictor
 from taskmon_plugins.segmentation.synthetic import handover_task, synthetic_handover_dataset
@@ -22,12 +21,7 @@ FAST_PREDICTOR = {"stages": 1, "layers": 8, "channels": 32, "epochs": 30, "lr": 
                   "modalities": ["flow", "wrench", "gripper"], "flow_size": [64, 48]}
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def test_fit_and_monitor_without_a_recorded_timeline(tmp_path, monkeypatch):
