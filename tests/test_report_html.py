@@ -51,14 +51,19 @@ def trial(drop: bool) -> Trial:
                  labels=Labels(outcome=1 if drop else 0, outcome_name="drop" if drop else "nominal"))
 
 
-@pytest.fixture(scope="module")
-def reports():
+def monitored() -> dict:
+    """drop -> (report, trial): the toy task's two trials, monitored by its expectations."""
     t = task()
     out = {}
     for drop in (True, False):
         tr = trial(drop)
         out[drop] = (monitor_trial(t, [ExpectationDetector(t)], tr), tr)
     return out
+
+
+@pytest.fixture(scope="module")
+def reports():
+    return monitored()
 
 
 def test_html_has_timeline_scores_explanation_and_key_frames(reports, tmp_path):

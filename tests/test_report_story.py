@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 from taskmon_plugins.expectations import ExpectationDetector
-from test_report_html import task, trial
+from test_report_html import monitored, task, trial
 
 from taskmon.cli import main
 from taskmon.monitor.offline import monitor_trial
@@ -21,12 +21,7 @@ from taskmon.trial.native import write_trial
 
 @pytest.fixture(scope="module")
 def reports():
-    t = task()
-    out = {}
-    for drop in (True, False):
-        tr = trial(drop)
-        out[drop] = (monitor_trial(t, [ExpectationDetector(t)], tr), tr)
-    return out
+    return monitored()
 
 
 def test_expectation_traces_carry_the_signal_in_its_unit_against_its_bound(reports):
