@@ -21,6 +21,26 @@ def real_fixtures() -> Path:
     return REAL_FIXTURES
 
 
+@pytest.fixture(scope="session")
+def birl_trials(real_fixtures: Path) -> dict:
+    """The real BIRL Baxter pick-and-place bags, imported once per session through the bundled mapping:
+    ``day2`` (the nominal day-2 trials), ``S02`` (a nominal day-1 trial), ``A02`` (a collision on the hand)."""
+    folder = real_fixtures / "birl_baxter_pick_place"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    pytest.importorskip("rosbags")
+    from taskmon.trial.bags import import_bag, load_mapping
+
+    def load(bag: Path, outcome: int):  # type: ignore[no-untyped-def]
+        trial = import_bag(bag, load_mapping("birl_baxter"), outcome=outcome).trial
+        trial.name = bag.stem
+        return trial
+
+    return {"day2": [load(b, 0) for b in sorted((folder / "nominal").glob("day2_*.bag"))],
+            "S02": load(folder / "nominal" / "day1_S02.bag", 0),
+            "A02": load(folder / "anomalous" / "day1_A02_collision_on_hand.bag", 1)}
+
+
 @pytest.fixture(autouse=True)
 def _feature_cache_in_tmp(tmp_path_factory, monkeypatch):
     """Every test's disk feature cache is a fresh folder of its own, never the user's cache folder."""

@@ -32,23 +32,10 @@ from calibration_birl import learned_task  # noqa: E402
 from taskmon_plugins.expectations.learning import FEW_TRIALS_RANGE_SHARE, MIN_TRIALS  # noqa: E402
 
 
-def _import(bag: Path, outcome: int) -> Trial:
-    pytest.importorskip("rosbags")
-    from taskmon.trial.bags import import_bag, load_mapping
-
-    trial = import_bag(bag, load_mapping("birl_baxter"), outcome=outcome).trial
-    trial.name = bag.stem
-    return trial
-
-
 @pytest.fixture(scope="module")
-def birl(real_fixtures: Path) -> dict[str, list[Trial]]:
-    folder = real_fixtures / "birl_baxter_pick_place"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
-    return {"day2": [_import(b, 0) for b in sorted((folder / "nominal").glob("day2_*.bag"))],
-            "day1": [_import(folder / "nominal" / "day1_S02.bag", 0)],
-            "collision": [_import(folder / "anomalous" / "day1_A02_collision_on_hand.bag", 1)]}
+def birl(birl_trials: dict) -> dict[str, list[Trial]]:
+    """The bags of tests/conftest.py's birl_trials, as lists: day-2 nominal, day-1 nominal, the collision."""
+    return {"day2": birl_trials["day2"], "day1": [birl_trials["S02"]], "collision": [birl_trials["A02"]]}
 
 
 def _fitted(task, trials):  # type: ignore[no-untyped-def]

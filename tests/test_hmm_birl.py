@@ -7,8 +7,6 @@ nominal trial S02 is not, although its sensor reads +17 N more on z.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -20,23 +18,9 @@ from taskmon.trial.trial import WRENCH, Stream, Trial
 pytestmark = [pytest.mark.real, pytest.mark.slow]
 
 
-def _import(bag: Path, outcome: int) -> Trial:
-    pytest.importorskip("rosbags")
-    from taskmon.trial.bags import import_bag, load_mapping
-
-    trial = import_bag(bag, load_mapping("birl_baxter"), outcome=outcome).trial
-    trial.name = bag.stem
-    return trial
-
-
 @pytest.fixture(scope="module")
-def birl(real_fixtures: Path) -> dict[str, list[Trial] | Trial]:
-    folder = real_fixtures / "birl_baxter_pick_place"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
-    return {"day2": [_import(b, 0) for b in sorted((folder / "nominal").glob("day2_*.bag"))],
-            "S02": _import(folder / "nominal" / "day1_S02.bag", 0),
-            "A02": _import(folder / "anomalous" / "day1_A02_collision_on_hand.bag", 1)}
+def birl(birl_trials: dict) -> dict[str, list[Trial] | Trial]:
+    return birl_trials  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")
