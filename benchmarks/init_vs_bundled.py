@@ -22,7 +22,7 @@ evaluates both YAMLs' models on them: a test split holds only a handful of nomin
 tell a 5 % trial FPR from 12 %; the held-out rate comes with its 95 % upper bound.
 
 The trials of one run are shared by both YAMLs, so the difference is the YAML's. Any task with a simulator
-scenario works (``taskmon simulate --task`` decides). About 10 minutes per task for 60 trials at 160x120 on
+scenario works (``taskmon simulate --task`` decides). About 5 minutes per task for 60 trials at 160x120 on
 two busy cores (motion_expectation dominates).
 """
 
