@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from toy_monitoring import WeightDetector, installed, toy_task, toy_trial
+from toy_monitoring import WeightDetector, fit_toy_on_cli, installed, toy_task, toy_trial
 
 from taskmon.cli import main
 from taskmon.detectors import discovery
@@ -221,15 +221,7 @@ DT_FRAME = 0.1
 
 
 def test_cli_target_trial_fpr(tmp_path, toy_installed, capsys) -> None:
-    from taskmon.trial.native import write_trial as save_trial
-
-    folder = tmp_path / "trials"
-    for trial in nominal(0, 30):
-        save_trial(trial, folder / trial.name)
-    task_file = tmp_path / "task.yaml"
-    task_file.write_text(json.dumps(toy_task().model_dump(mode="json", exclude_none=True)))
-    assert main(["fit", "--task", str(task_file), "--trials", str(folder), "--out", str(tmp_path / "m"),
-                 "--quiet", "--target-trial-fpr", "0.05"]) == 0
+    assert fit_toy_on_cli(nominal(0, 30), tmp_path, "--target-trial-fpr", "0.05") == 0
     out = capsys.readouterr().out
     assert "trial threshold" in out and "on 30 nominal trials, 30 out of fold: 0 alarm (target 0.05" in out
     saved = json.loads((tmp_path / "m" / "models.json").read_text())
@@ -237,7 +229,8 @@ def test_cli_target_trial_fpr(tmp_path, toy_installed, capsys) -> None:
     assert saved["fit"]["detectors"]["weight"]["calibration"]["mode"] == "trial"
     detector = json.loads((tmp_path / "m" / "detectors" / "weight" / "detector.json").read_text())
     assert detector["calibration"]["trial"]["trials"] == 30
-    assert main(["fit", "--task", str(task_file), "--trials", str(folder), "--out", str(tmp_path / "m2"),
+    assert main(["fit", "--task", str(tmp_path / "task.yaml"), "--trials", str(tmp_path / "trials"), "--out",
+                 str(tmp_path / "m2"),
                  "--quiet", "--target-trial-fpr", "1.5"]) != 0
     assert "--target-trial-fpr must be in [0, 1), got 1.5" in capsys.readouterr().err
 

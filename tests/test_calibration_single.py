@@ -11,9 +11,8 @@ import types
 
 import numpy as np
 import pytest
-from toy_monitoring import WeightDetector, installed, toy_task, toy_trial
+from toy_monitoring import WeightDetector, fit_toy_on_cli, installed, toy_trial
 
-from taskmon.cli import main
 from taskmon.detectors import discovery
 from taskmon.detectors.contract import TrialScores, resolve_trial_level, trial_calibration
 from taskmon.detectors.score import EMPIRICAL_ALARMS, Calibration, Threshold, allowed_alarms, trial_level
@@ -100,16 +99,9 @@ def test_unresolved_target_is_extrapolated_by_the_tail_and_said() -> None:
 
 
 def test_cli_fit_records_the_tail_model_in_models_json(tmp_path, monkeypatch, capsys) -> None:
-    from taskmon.trial.native import write_trial as save_trial
-
     monkeypatch.setattr(discovery, "installed_detectors", lambda: installed(WeightDetector))
-    folder = tmp_path / "trials"
-    for trial in [toy_trial(f"n{s}", seed=s) for s in range(22)]:
-        save_trial(trial, folder / trial.name)
-    task_file = tmp_path / "task.yaml"
-    task_file.write_text(json.dumps(toy_task().model_dump(mode="json", exclude_none=True)))
-    assert main(["fit", "--task", str(task_file), "--trials", str(folder), "--out", str(tmp_path / "m"),
-                 "--quiet", "--target-trial-fpr", "0.01"]) == 0
+    trials = [toy_trial(f"n{s}", seed=s) for s in range(22)]
+    assert fit_toy_on_cli(trials, tmp_path, "--target-trial-fpr", "0.01") == 0
     out = capsys.readouterr().out
     saved = json.loads((tmp_path / "m" / "models.json").read_text())
     info = saved["fit"]["detectors"]["weight"]["calibration"]

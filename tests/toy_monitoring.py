@@ -209,3 +209,19 @@ def fitted_weight(task: TaskModel) -> WeightDetector:
     detector.fit(nominal)
     detector.calibrate(nominal, target_fpr=0.0)
     return detector
+
+
+def fit_toy_on_cli(trials: Sequence[Trial], work: Any, *options: str) -> int:
+    """``taskmon fit`` of the toy task on these trials, saved under ``work`` (trials/, task.yaml, models m/)."""
+    import json
+
+    from taskmon.cli import main
+    from taskmon.trial.native import write_trial
+
+    folder = work / "trials"
+    for trial in trials:
+        write_trial(trial, folder / trial.name)
+    task_file = work / "task.yaml"
+    task_file.write_text(json.dumps(toy_task().model_dump(mode="json", exclude_none=True)))
+    return main(["fit", "--task", str(task_file), "--trials", str(folder), "--out", str(work / "m"), "--quiet",
+                 *options])
