@@ -77,6 +77,8 @@ def main() -> int:
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     parser.add_argument("--keep", type=Path, default=None, help="work in this folder and keep it")
     args = parser.parse_args()
+    if args.heldout_nominal < 0:
+        parser.error(f"--heldout-nominal must be 0 or more, got {args.heldout_nominal}")
     seeds = args.seed or [501]
     results = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -97,9 +97,9 @@ STILL_FRACTION = 0.01
 BOX_MARGIN = 0.02
 #: A drafted failure mode's signatures: the expectations violated in at least this share of its labelled trials.
 MODE_SIGNATURE_SHARE = 0.5
-# Without labelled failures: one catch-all failure mode, assumed to last, with an outcome id no label is
-# expected to use (the simulator's and the bundled tasks' ids are small integers)
+#: Without labelled failures, a draft's one catch-all failure mode (assumed to last, see _unlisted_failure) ...
 UNLISTED_FAILURE = "unlisted_failure"
+#: ... and its outcome id, one no label is expected to use (the simulator's and the bundled tasks' are small).
 UNLISTED_CLASS_ID = 99
 
 _GRIPPER_STATES = {-0.5: ("open", None, -0.25), 0.0: ("partly_closed", -0.25, 0.25), 0.5: ("closed", 0.25, None)}
